@@ -1,0 +1,447 @@
+"""
+Configuration: ROS 2 parameters files turned into frozen, validated dataclasses.
+
+A scenario file has two sections, ``neighbor_sim`` (the truth) and ``supervisor`` (what agent 0
+knows), each ``{ros__parameters: {...}}`` with flat arrays only, so the same file feeds the ROS
+nodes with ``--params-file``. Every user-facing parameter is listed once in :data:`SUPERVISOR_PARAMETERS`
+or :data:`SCENARIO_PARAMETERS` with its type, default, unit, bounds and description; the ROS nodes
+build their ``ParameterDescriptor`` objects from these tables, and the README's tables are
+generated from them (``formation-keeper params``), so documentation and code cannot disagree.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from formation_keeper.core.errors import ConfigError, FormationKeeperError
+
+# Types of parameter values, as ROS 2 names them.
+DOUBLE = 'double'
+INTEGER = 'integer'
+BOOL = 'bool'
+STRING = 'string'
+DOUBLE_ARRAY = 'double[]'
+STRING_ARRAY = 'string[]'
+
+
+@dataclass(frozen=True)
+class ParameterSpec:
+    """One user-facing parameter: what the ROS descriptor and the README say about it."""
+
+    name: str
+    type: str
+    default: Any
+    unit: str
+    description: str
+    minimum: float | None = None
+    maximum: float | None = None
+    read_only: bool = True
+
+
+def _spec(name: str, type_: str, default: Any, unit: str, description: str,
+          minimum: float | None = None, maximum: float | None = None,
+          read_only: bool = True) -> ParameterSpec:
+    return ParameterSpec(name, type_, default, unit, description, minimum, maximum, read_only)
+
+
+# Defaults of the design constants were chosen by measurement: see docs/tuning.md and
+# benchmarks/tune_defaults.py (standard triangle, 5 cm noise, 50 Hz, full-circle heading).
+SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
+    _spec('neighbor_names', STRING_ARRAY, ['n1', 'n2', 'n3'], '',
+          'Neighbour names; ranges arrive on range/<name>. At least two.'),
+    _spec('desired_distances', DOUBLE_ARRAY, [], 'm',
+          'Desired distance d_i to each neighbour, in neighbor_names order (eq. 5).'),
+    _spec('nominal_neighbor_positions', DOUBLE_ARRAY, [], 'm',
+          'Neighbour positions in the formation frame, flat [x1, y1, x2, y2, ...]: the shape '
+          'agent 0 believes in (only differences matter).'),
+    _spec('nominal_heading', DOUBLE, 0.0, 'rad',
+          'Best guess of the heading of agent 0\'s command frame relative to the formation '
+          'frame.', -2 * math.pi, 2 * math.pi),
+    _spec('heading_uncertainty', DOUBLE, math.pi, 'rad',
+          'Half-width of the heading interval the parameter set covers (pi = full circle).',
+          0.0, math.pi),
+    _spec('geometry_tolerance', DOUBLE, 0.05, 'm',
+          'How far each true neighbour position may be from the nominal shape.', 0.0, 100.0),
+    _spec('target_side', INTEGER, 1, '',
+          'n = 2 only: which of the two mirror targets, +1 left of the line from neighbour 1 '
+          'to neighbour 2, -1 right of it (eq. 17).', -1, 1),
+    _spec('parameter_set', STRING, 'heading_cover', '',
+          'How the set P of candidate matrices is built: heading_cover (from the shape and '
+          'the heading interval), balls (ball_centers/ball_radii), or unconstrained (the '
+          'paper\'s "ignore singularity"; unsafe under noise, for study only).'),
+    _spec('ball_centers', DOUBLE_ARRAY, [], '',
+          'parameter_set = balls: centres of the Frobenius balls, each an (n_e x 2) matrix '
+          'row-major, concatenated.'),
+    _spec('ball_radii', DOUBLE_ARRAY, [], '',
+          'parameter_set = balls: one radius per ball; each must be below sigma_min of its '
+          'centre.'),
+    _spec('ball_margin', DOUBLE, 0.5, '',
+          'heading_cover: each ball radius is at most this fraction of sigma_min of its '
+          'centre (smaller = more balls, better-conditioned candidates).', 0.05, 0.95),
+    _spec('max_speed', DOUBLE, 2.0, 'm/s', 'Speed limit of the command (0 = none).',
+          0.0, 100.0),
+    _spec('estimator_margin', DOUBLE, 1.0, '1/s',
+          'lambda: stability margin of the multi-estimator and of the controller poles '
+          '(eqs. 25-27; both double poles at -1.5 lambda).', 1e-3, 100.0),
+    _spec('convergence_rate', DOUBLE, 0.3, '1/s',
+          'lambda_0 in (0, lambda): forgetting rate of the monitor (eq. 28) and the '
+          'guaranteed closed-loop rate.', 1e-4, 100.0),
+    _spec('dwell_time', DOUBLE, 1.0, 's',
+          'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
+    _spec('computation_time', DOUBLE, 0.1, 's',
+          'tau_C <= tau_D: time allowed for the argmin over P before a switch.', 0.0, 1000.0),
+    _spec('switch_hysteresis', DOUBLE, 0.0, '',
+          'Switch only if the candidate\'s monitoring signal is below (1 - h) times the '
+          'current one (0 = the paper\'s logic).', 0.0, 0.5),
+    _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
+    _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
+    _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
+    _spec('stale_timeout', DOUBLE, 0.5, 's',
+          'A link silent for longer stops the robot (zero command, integrators frozen) until '
+          'it returns.', 0.01, 60.0),
+    _spec('gate_enabled', BOOL, True, '',
+          'Reject range outliers (UWB non-line-of-sight) with a per-link innovation gate.'),
+    _spec('gate_floor', DOUBLE, 0.3, 'm',
+          'Smallest innovation gate: residuals beyond it (plus the terms below) are outliers.',
+          0.0, 100.0),
+    _spec('gate_sigmas', DOUBLE, 5.0, '',
+          'Gate width in units of the link\'s running residual scale.', 0.0, 100.0),
+    _spec('gate_rate', DOUBLE, 2.0, 'm/s',
+          'Gate growth per second since the link\'s last accepted sample.', 0.0, 100.0),
+    _spec('gate_reset_count', INTEGER, 10, '',
+          'After this many consecutive rejections the link\'s tracker restarts at their '
+          'median (a real jump is not an outlier).', 2, 10000),
+)
+
+SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
+    _spec('neighbor_names', STRING_ARRAY, ['n1', 'n2', 'n3'], '',
+          'Neighbour names; ranges are published on range/<name>.'),
+    _spec('neighbor_positions', DOUBLE_ARRAY, [], 'm',
+          'True neighbour positions at t = 0, world frame, flat [x1, y1, x2, y2, ...].'),
+    _spec('formation_velocity', DOUBLE_ARRAY, [0.0, 0.0], 'm/s',
+          'Common neighbour velocity v, world frame (eq. 1).'),
+    _spec('agent0_position', DOUBLE_ARRAY, [0.0, 0.0], 'm', 'Agent 0 position at t = 0.'),
+    _spec('agent0_heading', DOUBLE, 0.0, 'rad',
+          'Heading of agent 0\'s command frame in the world (unknown to the supervisor).',
+          -2 * math.pi, 2 * math.pi),
+    _spec('range_rate', DOUBLE, 50.0, 'Hz', 'Range samples per second per link.', 0.1, 1000.0),
+    _spec('noise_std', DOUBLE, 0.05, 'm', 'Gaussian range noise (standard deviation).',
+          0.0, 100.0),
+    _spec('noise_bound', DOUBLE, 0.0, 'm',
+          'Bounded uniform noise in [-b, b] (the paper\'s assumption), added to the '
+          'Gaussian.', 0.0, 100.0),
+    _spec('outlier_rate', DOUBLE, 0.0, '', 'Probability that a sample is an NLOS outlier.',
+          0.0, 1.0),
+    _spec('outlier_min', DOUBLE, 0.5, 'm', 'Smallest NLOS excess range.', 0.0, 100.0),
+    _spec('outlier_max', DOUBLE, 3.0, 'm', 'Largest NLOS excess range.', 0.0, 100.0),
+    _spec('dropout_rate', DOUBLE, 0.0, '', 'Probability that a sample is lost.', 0.0, 1.0),
+    _spec('range_bias', DOUBLE_ARRAY, [], 'm', 'Constant bias per link (empty = none).'),
+    _spec('seed', INTEGER, 1, '', 'Seed of the noise generator (runs are deterministic).',
+          0, 2**31 - 1),
+)
+
+
+def spec_defaults(specs: Sequence[ParameterSpec]) -> dict[str, Any]:
+    """Return ``{name: default}`` for a parameter table."""
+    return {s.name: s.default for s in specs}
+
+
+def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
+    """
+    Read a ROS 2 parameters file into ``{node_name: {parameter: value}}``.
+
+    Accepts ``node: {ros__parameters: {...}}`` sections (with an optional namespace level or
+    the ``/**`` wildcard). Raises :class:`FormationKeeperError` with the path on any problem.
+    """
+    import yaml
+
+    p = Path(path)
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except FileNotFoundError:
+        raise FormationKeeperError(f'{p}: no such parameters file') from None
+    except yaml.YAMLError as exc:
+        raise FormationKeeperError(f'{p}: not valid YAML ({exc})') from None
+    if not isinstance(raw, dict):
+        raise FormationKeeperError(f'{p}: expected a mapping of node names to sections')
+    out: dict[str, dict[str, Any]] = {}
+
+    def walk(prefix: str, node: Mapping[str, Any]) -> None:
+        for key, value in node.items():
+            if not isinstance(value, dict):
+                continue
+            if 'ros__parameters' in value:
+                params = value['ros__parameters'] or {}
+                if not isinstance(params, dict):
+                    raise FormationKeeperError(f'{p}: {key}.ros__parameters is not a mapping')
+                name = str(key).strip('/').split('/')[-1]
+                out.setdefault(name, {}).update(params)
+            else:
+                walk(f'{prefix}/{key}', value)
+
+    walk('', raw)
+    if not out:
+        raise FormationKeeperError(f'{p}: no "ros__parameters" section found')
+    return out
+
+
+def _check_known(section: str, params: Mapping[str, Any],
+                 specs: Sequence[ParameterSpec]) -> None:
+    known = {s.name for s in specs} | {'use_sim_time'}
+    for name in params:
+        if name not in known and not name.startswith('qos_overrides'):
+            raise ConfigError(name, f'unknown parameter in section {section!r}; valid: '
+                              + ', '.join(sorted(known)))
+
+
+def _float(params: Mapping[str, Any], spec: ParameterSpec) -> float:
+    value = params.get(spec.name, spec.default)
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ConfigError(spec.name, f'expected a number ({spec.unit or "no unit"}), '
+                          f'got {value!r}')
+    value = float(value)
+    if not math.isfinite(value):
+        raise ConfigError(spec.name, f'must be finite, got {value}')
+    if spec.minimum is not None and value < spec.minimum:
+        raise ConfigError(spec.name, f'{value} is below the minimum {spec.minimum}')
+    if spec.maximum is not None and value > spec.maximum:
+        raise ConfigError(spec.name, f'{value} is above the maximum {spec.maximum}')
+    return value
+
+
+def _int(params: Mapping[str, Any], spec: ParameterSpec) -> int:
+    value = params.get(spec.name, spec.default)
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise ConfigError(spec.name, f'expected an integer, got {value!r}')
+    if spec.minimum is not None and value < spec.minimum:
+        raise ConfigError(spec.name, f'{value} is below the minimum {int(spec.minimum)}')
+    if spec.maximum is not None and value > spec.maximum:
+        raise ConfigError(spec.name, f'{value} is above the maximum {int(spec.maximum)}')
+    return value
+
+
+def _bool(params: Mapping[str, Any], spec: ParameterSpec) -> bool:
+    value = params.get(spec.name, spec.default)
+    if not isinstance(value, bool):
+        raise ConfigError(spec.name, f'expected true or false, got {value!r}')
+    return value
+
+
+def _array(params: Mapping[str, Any], spec: ParameterSpec) -> tuple[float, ...]:
+    value = params.get(spec.name, spec.default)
+    if not isinstance(value, (list, tuple)):
+        raise ConfigError(spec.name, f'expected a flat list of numbers, got {value!r}')
+    out = []
+    for item in value:
+        if isinstance(item, bool) or not isinstance(item, (int, float)):
+            raise ConfigError(spec.name, f'expected a flat list of numbers, found {item!r}')
+        if not math.isfinite(float(item)):
+            raise ConfigError(spec.name, f'values must be finite, found {item}')
+        out.append(float(item))
+    return tuple(out)
+
+
+def _names(params: Mapping[str, Any], spec: ParameterSpec) -> tuple[str, ...]:
+    value = params.get(spec.name, spec.default)
+    if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
+        raise ConfigError(spec.name, f'expected a list of strings, got {value!r}')
+    names = tuple(value)
+    if len(names) < 2:
+        raise ConfigError(spec.name, f'at least two neighbours are needed, got {len(names)}')
+    if len(set(names)) != len(names):
+        raise ConfigError(spec.name, f'names must be unique, got {list(names)}')
+    for n in names:
+        if not n or not all(c.isalnum() or c == '_' for c in n) or n[0].isdigit():
+            raise ConfigError(spec.name, f'{n!r} is not a valid topic name token (letters, '
+                              'digits and _, not starting with a digit)')
+    return names
+
+
+def _points(spec: ParameterSpec, flat: tuple[float, ...], count: int) -> tuple[
+        tuple[float, float], ...]:
+    if len(flat) != 2 * count:
+        raise ConfigError(spec.name, f'expected {2 * count} numbers (x, y for each of '
+                          f'{count} neighbours), got {len(flat)}')
+    return tuple((flat[2 * i], flat[2 * i + 1]) for i in range(count))
+
+
+def _read(params: Mapping[str, Any], specs: Sequence[ParameterSpec]) -> dict[str, Any]:
+    readers = {DOUBLE: _float, INTEGER: _int, BOOL: _bool, DOUBLE_ARRAY: _array,
+               STRING_ARRAY: _names}
+    out: dict[str, Any] = {}
+    for spec in specs:
+        if spec.type == STRING:
+            value = params.get(spec.name, spec.default)
+            if not isinstance(value, str):
+                raise ConfigError(spec.name, f'expected a string, got {value!r}')
+            out[spec.name] = value
+        else:
+            out[spec.name] = readers[spec.type](params, spec)
+    return out
+
+
+SPECS_BY_NAME = {s.name: s for s in SUPERVISOR_PARAMETERS}
+SCENARIO_SPECS_BY_NAME = {s.name: s for s in SCENARIO_PARAMETERS}
+PARAMETER_SET_MODES = ('heading_cover', 'balls', 'unconstrained')
+
+
+@dataclass(frozen=True)
+class SupervisorConfig:
+    """What agent 0 knows, and the design constants (validated; see ``from_params``)."""
+
+    neighbor_names: tuple[str, ...]
+    desired_distances: tuple[float, ...]
+    nominal_neighbor_positions: tuple[tuple[float, float], ...]
+    nominal_heading: float = 0.0
+    heading_uncertainty: float = math.pi
+    geometry_tolerance: float = 0.05
+    target_side: int = 1
+    parameter_set: str = 'heading_cover'
+    ball_centers: tuple[float, ...] = ()
+    ball_radii: tuple[float, ...] = ()
+    ball_margin: float = 0.5
+    max_speed: float = 2.0
+    estimator_margin: float = 1.0
+    convergence_rate: float = 0.3
+    dwell_time: float = 1.0
+    computation_time: float = 0.1
+    switch_hysteresis: float = 0.0
+    control_rate: float = 50.0
+    min_range: float = 0.05
+    max_range: float = 200.0
+    stale_timeout: float = 0.5
+    gate_enabled: bool = True
+    gate_floor: float = 0.3
+    gate_sigmas: float = 5.0
+    gate_rate: float = 2.0
+    gate_reset_count: int = 10
+
+    @property
+    def n(self) -> int:
+        """Number of neighbours."""
+        return len(self.neighbor_names)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> 'SupervisorConfig':
+        """Validate a ``supervisor`` parameter section; raise :class:`ConfigError` by name."""
+        _check_known('supervisor', params, SUPERVISOR_PARAMETERS)
+        v = _read(params, SUPERVISOR_PARAMETERS)
+        names = v['neighbor_names']
+        d = v['desired_distances']
+        if len(d) != len(names):
+            raise ConfigError('desired_distances', f'expected {len(names)} values (one per '
+                              f'neighbour in neighbor_names), got {len(d)}')
+        for di in d:
+            if di <= 0.0:
+                raise ConfigError('desired_distances', f'distances must be positive, got {di}')
+        v['nominal_neighbor_positions'] = _points(
+            SPECS_BY_NAME['nominal_neighbor_positions'], v['nominal_neighbor_positions'],
+            len(names))
+        if v['parameter_set'] not in PARAMETER_SET_MODES:
+            raise ConfigError('parameter_set', f'{v["parameter_set"]!r} is not one of '
+                              + ', '.join(PARAMETER_SET_MODES))
+        if v['target_side'] not in (-1, 1):
+            raise ConfigError('target_side', f'must be +1 or -1, got {v["target_side"]}')
+        if v['convergence_rate'] >= v['estimator_margin']:
+            raise ConfigError('convergence_rate', f'lambda_0 = {v["convergence_rate"]} must be '
+                              f'below estimator_margin lambda = {v["estimator_margin"]}')
+        if v['computation_time'] > v['dwell_time']:
+            raise ConfigError('computation_time', f'tau_C = {v["computation_time"]} s must not '
+                              f'exceed dwell_time tau_D = {v["dwell_time"]} s')
+        if v['computation_time'] * v['control_rate'] < 0.0:
+            raise ConfigError('computation_time', 'must be non-negative')
+        if v['min_range'] >= v['max_range']:
+            raise ConfigError('max_range', f'must exceed min_range ({v["min_range"]} m)')
+        if v['stale_timeout'] < 1.0 / v['control_rate']:
+            raise ConfigError('stale_timeout', f'must be at least one control period '
+                              f'({1.0 / v["control_rate"]:.4g} s)')
+        cfg = cls(**v)
+        # Geometry checks (co-linear shape, n = 2 circles that do not meet, balls touching the
+        # singular set) live with the geometry; run them now so errors surface at load time.
+        from formation_keeper.core.parameter_set import build_parameter_set
+        build_parameter_set(cfg)
+        return cfg
+
+
+@dataclass(frozen=True)
+class ScenarioConfig:
+    """The truth of a simulated scenario (validated; see ``from_params``)."""
+
+    neighbor_names: tuple[str, ...]
+    neighbor_positions: tuple[tuple[float, float], ...]
+    formation_velocity: tuple[float, float] = (0.0, 0.0)
+    agent0_position: tuple[float, float] = (0.0, 0.0)
+    agent0_heading: float = 0.0
+    range_rate: float = 50.0
+    noise_std: float = 0.05
+    noise_bound: float = 0.0
+    outlier_rate: float = 0.0
+    outlier_min: float = 0.5
+    outlier_max: float = 3.0
+    dropout_rate: float = 0.0
+    range_bias: tuple[float, ...] = ()
+    seed: int = 1
+
+    @property
+    def n(self) -> int:
+        """Number of neighbours."""
+        return len(self.neighbor_names)
+
+    @classmethod
+    def from_params(cls, params: Mapping[str, Any]) -> 'ScenarioConfig':
+        """Validate a ``neighbor_sim`` parameter section; raise :class:`ConfigError` by name."""
+        _check_known('neighbor_sim', params, SCENARIO_PARAMETERS + _SIM_NODE_EXTRA)
+        v = _read(params, SCENARIO_PARAMETERS)
+        names = v['neighbor_names']
+        v['neighbor_positions'] = _points(SCENARIO_SPECS_BY_NAME['neighbor_positions'],
+                                          v['neighbor_positions'], len(names))
+        for key in ('formation_velocity', 'agent0_position'):
+            if len(v[key]) != 2:
+                raise ConfigError(key, f'expected [x, y], got {len(v[key])} values')
+            v[key] = (v[key][0], v[key][1])
+        if v['range_bias'] and len(v['range_bias']) != len(names):
+            raise ConfigError('range_bias', f'expected {len(names)} values (one per neighbour) '
+                              f'or none, got {len(v["range_bias"])}')
+        if v['outlier_max'] < v['outlier_min']:
+            raise ConfigError('outlier_max', f'must be at least outlier_min '
+                              f'({v["outlier_min"]} m)')
+        return cls(**v)
+
+
+# Parameters only the neighbor_sim node has (not part of the headless truth).
+_SIM_NODE_EXTRA: tuple[ParameterSpec, ...] = (
+    _spec('time_scale', DOUBLE, 1.0, '', 'Simulated seconds per wall-clock second (with '
+          'publish_clock).', 0.01, 1000.0),
+    _spec('publish_clock', BOOL, False, '', 'Publish /clock (for stacks using sim time).'),
+    _spec('sim_rate', DOUBLE, 200.0, 'Hz', 'Integration rate of the truth.', 1.0, 10000.0),
+    _spec('world_frame', STRING, 'world', '', 'Frame of truth poses and markers.'),
+    _spec('range_min', DOUBLE, 0.05, 'm', 'min_range written into each Range message.',
+          0.0, 1e4),
+    _spec('range_max', DOUBLE, 200.0, 'm', 'max_range written into each Range message.',
+          0.0, 1e5),
+)
+NEIGHBOR_SIM_NODE_PARAMETERS = SCENARIO_PARAMETERS + _SIM_NODE_EXTRA
+
+
+@dataclass(frozen=True)
+class ScenarioFile:
+    """Both sections of a scenario parameters file."""
+
+    scenario: ScenarioConfig
+    supervisor: SupervisorConfig
+    raw: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @classmethod
+    def load(cls, path: str | Path, overrides: Mapping[str, Mapping[str, Any]] | None = None
+             ) -> 'ScenarioFile':
+        """Load and validate both sections of ``path`` (``overrides`` per section win)."""
+        raw = load_params_file(path)
+        for section in ('neighbor_sim', 'supervisor'):
+            if section not in raw:
+                raise FormationKeeperError(f'{path}: no {section!r} section')
+            raw[section] = {**raw[section], **((overrides or {}).get(section, {}))}
+        return cls(ScenarioConfig.from_params(raw['neighbor_sim']),
+                   SupervisorConfig.from_params(raw['supervisor']), raw)

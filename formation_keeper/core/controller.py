@@ -1,0 +1,36 @@
+"""
+The certainty-equivalence multi-controller C (eq. 27) and the integrator of eq. 11.
+
+.. math::
+
+    u = \\hat G^{+} (Z_1 + \\hat G Z_2) k = \\hat G^{+} Z_1 k + Z_2 k, \\qquad \\dot u_0 = u,
+
+where ``Ĝ^+`` is the inverse (n = 2, 3) or left inverse (n >= 4) of the current estimate. With
+``Ĝ = G`` and a converged estimator this gives ``Q̇ = Q (A_0 + k c)`` (Sec. 3).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_keeper.core.linear import matrix_of
+
+FloatArray = NDArray[np.float64]
+
+
+class CertaintyEquivalenceController:
+    """Maps the estimator state to the command rate ``u`` for the current estimate ``Ĝ``."""
+
+    def __init__(self, k: FloatArray) -> None:
+        self.k = np.asarray(k, dtype=float)
+
+    def rate(self, g_hat: FloatArray, z1: FloatArray, z2: FloatArray) -> FloatArray:
+        """``u`` of eq. 27."""
+        return np.linalg.pinv(g_hat) @ ((z1 + g_hat @ z2) @ self.k)
+
+    def matrix(self, g_hat: FloatArray, n_e: int) -> FloatArray:
+        """Row block ``K`` with ``u = K vec(Z_1, Z_2)`` for this ``Ĝ`` (2 x (2 n_e + 4))."""
+        m = n_e
+        return matrix_of(lambda z: self.rate(g_hat, z[:2 * m].reshape(m, 2),
+                                             z[2 * m:].reshape(2, 2)), 2 * m + 4)

@@ -1,0 +1,99 @@
+"""
+Per-link range gating against UWB non-line-of-sight outliers (ALGORITHM.md Sec. 6).
+
+NLOS excess ranges of 0.5-3 m violate the paper's "small errors" assumption and, fed to the
+estimator, excite it far more than the Gaussian noise does. Each link keeps an alpha-beta tracker
+of its range; a sample whose residual against the prediction exceeds
+
+    gate = gate_floor + gate_sigmas * scale + gate_rate * (time since the last accepted sample)
+
+is rejected and counted (``scale`` is a running mean absolute residual of accepted samples).
+After ``reset_count`` consecutive rejections the tracker restarts at their median: a lasting
+jump is the truth, not an outlier. Rejected samples are simply not used: the last accepted value
+stays held, as for a dropout.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import math
+
+# Tracker gains (alpha-beta filter, roughly critically damped at 50 Hz).
+ALPHA = 0.5
+BETA = 0.1
+# Forgetting of the residual scale.
+SCALE_RATE = 0.05
+# Largest plausible rate of change of a range (m/s) trusted from the tracker.
+MAX_TRACKER_RATE = 50.0
+
+
+@dataclass
+class RangeGate:
+    """Innovation gate of one link."""
+
+    floor: float = 0.3
+    sigmas: float = 5.0
+    rate: float = 2.0
+    reset_count: int = 10
+    enabled: bool = True
+    value: float = math.nan
+    velocity: float = 0.0
+    last_time: float = math.nan
+    scale: float = 0.0
+    accepted: int = 0
+    gated: int = 0
+    resets: int = 0
+    _rejected: list[float] = field(default_factory=list)
+
+    def width(self, t: float) -> float:
+        """Current gate half-width at time ``t``."""
+        age = max(t - self.last_time, 0.0) if math.isfinite(self.last_time) else 0.0
+        return self.floor + self.sigmas * self.scale + self.rate * age
+
+    def offer(self, t: float, y: float) -> float | None:
+        """
+        Offer a valid sample ``y`` at time ``t``; return the range to hold, or None if gated.
+
+        The value to hold is ``y`` itself when accepted, or the median of the rejected run when
+        the tracker restarts.
+        """
+        if not self.enabled or not math.isfinite(self.value):
+            self._accept_fresh(t, y)
+            return y
+        dt = max(t - self.last_time, 0.0)
+        predicted = self.value + self.velocity * dt
+        residual = y - predicted
+        if abs(residual) <= self.width(t):
+            self.value = predicted + ALPHA * residual
+            if dt > 0.0:
+                self.velocity += BETA * residual / dt
+                self.velocity = max(-MAX_TRACKER_RATE, min(MAX_TRACKER_RATE, self.velocity))
+            self.scale += SCALE_RATE * (abs(residual) - self.scale)
+            self.last_time = t
+            self.accepted += 1
+            self._rejected.clear()
+            return y
+        self.gated += 1
+        self._rejected.append(y)
+        if len(self._rejected) >= self.reset_count:
+            median = sorted(self._rejected)[len(self._rejected) // 2]
+            self.resets += 1
+            self._accept_fresh(t, median)
+            return median
+        return None
+
+    def _accept_fresh(self, t: float, y: float) -> None:
+        self.value = y
+        self.velocity = 0.0
+        self.last_time = t
+        self.scale = 0.0
+        self.accepted += 1
+        self._rejected.clear()
+
+    def reset(self) -> None:
+        """Forget the track (counters are kept)."""
+        self.value = math.nan
+        self.velocity = 0.0
+        self.last_time = math.nan
+        self.scale = 0.0
+        self._rejected.clear()

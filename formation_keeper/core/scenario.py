@@ -1,0 +1,78 @@
+"""
+The truth of a scenario: neighbours in formation (eq. 1) and agent 0 as a kinematic point (eq. 2).
+
+Neighbours move as ``x_i(t) = x_i(0) + integral of v``, with ``v`` constant (the paper) or
+piecewise constant (a manoeuvre, beyond the paper). Agent 0 follows ``dx_0/dt = R(theta) u_0``:
+its velocity command is given in its own frame, rotated by a heading ``theta`` that the
+supervisor does not know. Commands are held between control ticks (zero-order hold).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_keeper.core.config import ScenarioConfig
+from formation_keeper.core.geometry import rotation
+
+FloatArray = NDArray[np.float64]
+
+
+class Truth:
+    """Positions of every agent over time, advanced by agent 0's commands."""
+
+    def __init__(self, cfg: ScenarioConfig,
+                 velocity_changes: Sequence[tuple[float, float, float]] = ()) -> None:
+        self.cfg = cfg
+        self.x_init = np.array(cfg.neighbor_positions, dtype=float)
+        self.heading = cfg.agent0_heading
+        self.rot = rotation(cfg.agent0_heading)
+        self.t = 0.0
+        self.x0 = np.array(cfg.agent0_position, dtype=float)
+        # Piecewise-constant formation velocity: (start time, vx, vy), sorted.
+        changes = [(0.0, *cfg.formation_velocity)] + sorted(
+            (float(t), float(vx), float(vy)) for t, vx, vy in velocity_changes)
+        self._changes = changes
+        offsets = [np.zeros(2)]
+        for (t0, vx, vy), (t1, _, _) in zip(changes, changes[1:]):
+            offsets.append(offsets[-1] + np.array([vx, vy]) * (t1 - t0))
+        self._offsets = offsets
+        self._starts = np.array([c[0] for c in changes])
+
+    def formation_velocity(self, t: float) -> FloatArray:
+        """``v`` at time ``t``."""
+        i = int(np.searchsorted(self._starts, t, side='right') - 1)
+        _, vx, vy = self._changes[max(i, 0)]
+        return np.array([vx, vy])
+
+    def displacement(self, t: float) -> FloatArray:
+        """``integral_0^t v``: how far the formation has moved."""
+        i = max(int(np.searchsorted(self._starts, t, side='right') - 1), 0)
+        t0, vx, vy = self._changes[i]
+        return self._offsets[i] + np.array([vx, vy]) * (t - t0)
+
+    def neighbors(self, t: float) -> FloatArray:
+        """Neighbour positions (n x 2) at time ``t``."""
+        return self.x_init + self.displacement(t)
+
+    def agent0_at(self, t: float, command: FloatArray) -> FloatArray:
+        """Agent 0's position at ``t >= self.t`` if ``command`` is held from ``self.t``."""
+        return self.x0 + (self.rot @ command) * (t - self.t)
+
+    def advance(self, t: float, command: FloatArray) -> None:
+        """Move agent 0 to time ``t`` with ``command`` (its own frame) held."""
+        self.x0 = self.agent0_at(t, command)
+        self.t = t
+
+    def ranges(self, t: float, command: FloatArray) -> FloatArray:
+        """True ranges at ``t`` (within the current hold interval)."""
+        return np.linalg.norm(self.neighbors(t) - self.agent0_at(t, command)[None, :], axis=1)
+
+
+def range_error_norm(neighbors: FloatArray, x0: FloatArray, desired: FloatArray) -> float:
+    """``sqrt(sum_i (||x_i - x_0|| - d_i)^2)``: the truth-based error of metrics.json."""
+    r = np.linalg.norm(neighbors - x0[None, :], axis=1) - desired
+    return float(math.sqrt(float(np.dot(r, r))))

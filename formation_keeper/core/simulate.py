@@ -1,0 +1,177 @@
+"""
+Headless closed-loop simulation: truth, noisy asynchronous ranges, a controller, metrics.
+
+Each link samples at ``range_rate`` with its own random phase; samples are corrupted by the
+scenario's :class:`NoiseModel` and offered to the controller in time order, then the controller
+ticks at its ``control_rate`` and its command is held until the next tick. Runs are seeded and
+deterministic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_keeper.core.config import ScenarioConfig, SupervisorConfig
+from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
+from formation_keeper.core.noise import NoiseModel
+from formation_keeper.core.scenario import Truth
+from formation_keeper.core.supervisor import Command, Supervisor
+
+FloatArray = NDArray[np.float64]
+
+
+class Controller(Protocol):
+    """What the simulator needs of a controller (the supervisor and the baselines)."""
+
+    def add_range(self, link: int, t: float, value: float) -> str:
+        """Offer one range sample."""
+
+    def update(self, t: float, ranges: FloatArray | None = None) -> Command:
+        """One control tick."""
+
+
+@dataclass
+class SimResult:
+    """Time series of a run (one row per control tick) and its metrics."""
+
+    t: FloatArray
+    agent0: FloatArray            # (N, 2) world frame
+    neighbors: FloatArray         # (N, n, 2)
+    ranges_true: FloatArray       # (N, n)
+    range_error: FloatArray       # (N,) truth-based norm
+    velocity: FloatArray          # (N, 2) command, agent 0's frame
+    status: list[str]
+    switch_times: list[float]
+    g_hat: FloatArray             # (N, n_e * 2) flattened estimate (NaN for baselines)
+    monitor_signal: FloatArray    # (N,)
+    metrics: dict[str, Any] = field(default_factory=dict)
+    target: FloatArray | None = None   # (N, 2) least-squares target, if requested
+
+    def columns(self) -> dict[str, FloatArray]:
+        """Flat named columns for CSV/NPZ output."""
+        out: dict[str, FloatArray] = {'t': self.t, 'x0': self.agent0[:, 0],
+                                      'y0': self.agent0[:, 1]}
+        for i in range(self.neighbors.shape[1]):
+            out[f'x{i + 1}'] = self.neighbors[:, i, 0]
+            out[f'y{i + 1}'] = self.neighbors[:, i, 1]
+            out[f'range_true_{i + 1}'] = self.ranges_true[:, i]
+        out['range_error'] = self.range_error
+        out['ux'] = self.velocity[:, 0]
+        out['uy'] = self.velocity[:, 1]
+        for j in range(self.g_hat.shape[1]):
+            out[f'ghat_{j}'] = self.g_hat[:, j]
+        out['monitor_signal'] = self.monitor_signal
+        out['switched'] = np.isin(self.t, np.array(self.switch_times)).astype(float)
+        return out
+
+
+def sample_schedule(n: int, rate: float, duration: float,
+                    rng: np.random.Generator) -> tuple[FloatArray, NDArray[np.int64]]:
+    """Sample times and links of every range sample, sorted by time (random phase per link)."""
+    period = 1.0 / rate
+    count = int(np.floor(duration * rate)) + 1
+    phases = rng.random(n) * period
+    times = (np.arange(count)[None, :] * period + phases[:, None]).ravel()
+    links = np.repeat(np.arange(n), count)
+    order = np.argsort(times, kind='stable')
+    times, links = times[order], links[order]
+    keep = times <= duration
+    return times[keep], links[keep].astype(np.int64)
+
+
+def noise_model(cfg: ScenarioConfig) -> NoiseModel:
+    """The :class:`NoiseModel` a scenario describes."""
+    return NoiseModel(cfg.noise_std, cfg.noise_bound, cfg.outlier_rate, cfg.outlier_min,
+                      cfg.outlier_max, cfg.dropout_rate, cfg.range_bias)
+
+
+def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: float,
+             seed: int | None = None, threshold: float = DEFAULT_THRESHOLD,
+             controller: Controller | None = None,
+             controller_factory: Callable[[Truth], Controller] | None = None,
+             velocity_changes: Sequence[tuple[float, float, float]] = (),
+             range_hook: Callable[[FloatArray, NDArray[np.int64], FloatArray], FloatArray]
+             | None = None,
+             track_target: bool = False) -> SimResult:
+    """
+    Run one closed-loop scenario for ``duration`` s and return its :class:`SimResult`.
+
+    ``seed`` overrides the scenario's seed. ``controller`` (or ``controller_factory``, given the
+    truth, for baselines that cheat) replaces the supervisor. ``range_hook(times, links, y)`` may
+    rewrite the measured ranges (fault injection). ``track_target`` also records the
+    least-squares target (slower; for convergence-rate tests).
+    """
+    rng = np.random.default_rng(scenario.seed if seed is None else seed)
+    truth = Truth(scenario, velocity_changes)
+    if controller is None:
+        controller = controller_factory(truth) if controller_factory else Supervisor(supervisor)
+    times, links = sample_schedule(scenario.n, scenario.range_rate, duration, rng)
+    offsets = noise_model(scenario).corrupt(np.zeros(times.shape[0]), links, rng)
+    if range_hook is not None:
+        offsets = range_hook(times, links, offsets)
+    desired = np.array(supervisor.desired_distances)
+    dt = 1.0 / supervisor.control_rate
+    ticks = int(np.floor(duration / dt + 1e-9)) + 1
+    n = scenario.n
+    agent0 = np.empty((ticks, 2))
+    nbrs = np.empty((ticks, n, 2))
+    velocity = np.empty((ticks, 2))
+    monitor = np.full(ticks, np.nan)
+    sup = controller if isinstance(controller, Supervisor) else None
+    n_g = sup.n_e * 2 if sup is not None else 1
+    g_hat = np.full((ticks, n_g), np.nan)
+    status: list[str] = []
+    switch_times: list[float] = []
+    command = np.zeros(2)
+    j = 0
+    n_samples = times.shape[0]
+    x_init = truth.x_init
+    rot = truth.rot
+    for tick in range(ticks):
+        t = tick * dt
+        # Offer every sample up to t, each measured where the agents were at its time.
+        while j < n_samples and times[j] <= t:
+            ts = times[j]
+            off = offsets[j]
+            if off == off:  # not a dropout (NaN)
+                link = links[j]
+                x0s = truth.x0 + (rot @ command) * (ts - truth.t)
+                xi = x_init[link] + truth.displacement(ts)
+                dx, dy = xi[0] - x0s[0], xi[1] - x0s[1]
+                controller.add_range(int(link), float(ts), float(np.hypot(dx, dy) + off))
+            j += 1
+        truth.advance(t, command)
+        cmd = controller.update(t)
+        command = cmd.velocity
+        agent0[tick] = truth.x0
+        nbrs[tick] = truth.neighbors(t)
+        velocity[tick] = command
+        status.append(cmd.status)
+        if cmd.switched:
+            switch_times.append(t)
+        if sup is not None:
+            g_hat[tick] = sup.g_hat.ravel()
+    rel = nbrs - agent0[:, None, :]
+    ranges_true = np.linalg.norm(rel, axis=2)
+    err = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
+    tgrid = np.arange(ticks) * dt
+    gated = 0
+    in_set = True
+    if sup is not None:
+        gated = sum(s.gated for s in sup.links)
+        uniq = np.unique(g_hat, axis=0)
+        in_set = all(sup.pset.in_cover(g.reshape(sup.n_e, 2)) for g in uniq)
+        monitor[-1] = sup.snapshot().monitor_signal
+    switches = len(switch_times)
+    result = SimResult(tgrid, agent0, nbrs, ranges_true, err, velocity, status, switch_times,
+                       g_hat, monitor)
+    result.metrics = run_metrics(tgrid, err, switches, gated, in_set, threshold)
+    if track_target:
+        from formation_keeper.core.geometry import least_squares_target
+        target0 = least_squares_target(nbrs[0], desired, guess=agent0[-1])
+        result.target = target0[None, :] + (nbrs[:, 0, :] - nbrs[0, 0, :][None, :])
+    return result
