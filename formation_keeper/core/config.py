@@ -83,7 +83,7 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'centre (smaller = more balls, better-conditioned candidates).', 0.05, 0.95),
     _spec('max_speed', DOUBLE, 2.0, 'm/s', 'Speed limit of the command (0 = none).',
           0.0, 100.0),
-    _spec('estimator_margin', DOUBLE, 1.0, '1/s',
+    _spec('estimator_margin', DOUBLE, 0.6, '1/s',
           'lambda: stability margin of the multi-estimator and of the controller poles '
           '(eqs. 25-27; both double poles at -1.5 lambda).', 1e-3, 100.0),
     _spec('convergence_rate', DOUBLE, 0.3, '1/s',
@@ -304,7 +304,7 @@ class SupervisorConfig:
     ball_radii: tuple[float, ...] = ()
     ball_margin: float = 0.5
     max_speed: float = 2.0
-    estimator_margin: float = 1.0
+    estimator_margin: float = 0.6
     convergence_rate: float = 0.3
     dwell_time: float = 1.0
     computation_time: float = 0.1

@@ -33,6 +33,11 @@ def rotation(angle: float) -> FloatArray:
     return np.array([[c, -s], [s, c]])
 
 
+def cross2(a: FloatArray, b: FloatArray) -> float:
+    """z-component of the cross product of two plane vectors (positive: b left of a)."""
+    return float(a[0] * b[1] - a[1] * b[0])
+
+
 def sigma_min(matrix: FloatArray) -> float:
     """Smallest singular value: the spectral-norm distance to the singular set."""
     return float(np.linalg.svd(matrix, compute_uv=False)[-1])

@@ -21,7 +21,7 @@ from scipy.linalg import expm
 
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import (
-    circle_intersection, error_dim, nominal_geometry, NominalGeometry, sigma_min,
+    circle_intersection, cross2, error_dim, nominal_geometry, NominalGeometry, sigma_min,
 )
 
 if TYPE_CHECKING:
@@ -213,7 +213,7 @@ def geometry_tolerance_radius(geometry: NominalGeometry, tolerance: float) -> fl
     if geometry.n >= 3:
         return 4.0 * tolerance * math.sqrt(geometry.n - 1)
     x, d = geometry.neighbors, geometry.desired
-    side = 1 if float(np.cross(x[1] - x[0], geometry.target - x[0])) >= 0 else -1
+    side = 1 if cross2(x[1] - x[0], geometry.target - x[0]) >= 0 else -1
     h = 1e-6
     jac = np.zeros((2, 4))
     for j in range(4):
@@ -295,12 +295,13 @@ def sample_set(pset: ParameterSet, per_ball: int = 8, seed: int = 0) -> list[Flo
 
 def dwell_time_bound(pset: ParameterSet, a: FloatArray, b: FloatArray, f: FloatArray,
                      k: FloatArray, c: FloatArray, lambda0: float, horizon: float = 120.0,
-                     step: float = 0.02, per_ball: int = 8) -> float:
+                     step: float = 0.05, per_ball: int = 8) -> float:
     """
     Smallest ``tau_D`` with ``||exp((lambda_0 I + A(P)) t)|| < 1`` for all ``t >= tau_D``.
 
     Evaluated on a sample of P (:func:`sample_set`), spectral norm on vec(Z), on a grid of
-    ``step`` s up to ``horizon`` s. Returns ``inf`` if the norm is still >= 1 at the horizon.
+    ``step`` s. Each sample's scan stops once the norm has fallen below ``1e-3`` (the matrix is
+    Hurwitz, so it then only decays); returns ``inf`` if that never happens within ``horizon``.
     """
     worst = 0.0
     steps = int(round(horizon / step))
@@ -311,10 +312,12 @@ def dwell_time_bound(pset: ParameterSet, a: FloatArray, b: FloatArray, f: FloatA
         last_bad = 0.0
         for i in range(1, steps + 1):
             e_t = e_t @ e_step
-            if np.linalg.norm(e_t, 2) >= 1.0:
+            norm = np.linalg.norm(e_t, 2)
+            if norm >= 1.0:
                 last_bad = i * step
-        if last_bad >= horizon - step / 2:
+            elif norm < 1e-3:
+                break
+        else:
             return math.inf
         worst = max(worst, last_bad + step if last_bad > 0 else 0.0)
     return worst
-

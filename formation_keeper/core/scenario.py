@@ -10,13 +10,16 @@ supervisor does not know. Commands are held between control ticks (zero-order ho
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Sequence, TYPE_CHECKING
 
 import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.core.config import ScenarioConfig
-from formation_keeper.core.geometry import rotation
+from formation_keeper.core.geometry import cross2, rotation
+
+if TYPE_CHECKING:
+    from formation_keeper.core.config import SupervisorConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -76,3 +79,43 @@ def range_error_norm(neighbors: FloatArray, x0: FloatArray, desired: FloatArray)
     """``sqrt(sum_i (||x_i - x_0|| - d_i)^2)``: the truth-based error of metrics.json."""
     r = np.linalg.norm(neighbors - x0[None, :], axis=1) - desired
     return float(math.sqrt(float(np.dot(r, r))))
+
+
+def formation_scenario(shape: FloatArray, target: FloatArray, *, orientation: float = 0.0,
+                       offset: Sequence[float] = (0.0, 0.0),
+                       velocity: Sequence[float] = (0.0, 0.0), start: Sequence[float] | None = None,
+                       start_distance: float = 8.0, start_bearing: float = 0.0,
+                       heading: float = 0.0, scenario_overrides: dict | None = None,
+                       supervisor_overrides: dict | None = None
+                       ) -> tuple[ScenarioConfig, 'SupervisorConfig']:
+    """
+    Build a consistent (truth, supervisor) pair from a formation-frame shape and target.
+
+    The world formation is the shape rotated by ``orientation`` and shifted by ``offset``; the
+    desired distances are exact (no miss-alignment) unless overridden. Agent 0 starts at
+    ``start`` (world) or ``start_distance`` m from the target at ``start_bearing`` (rad).
+    """
+    from formation_keeper.core.config import SupervisorConfig
+
+    shape = np.asarray(shape, dtype=float)
+    target = np.asarray(target, dtype=float)
+    rot = rotation(orientation)
+    world = shape @ rot.T + np.asarray(offset, dtype=float)[None, :]
+    target_world = rot @ target + np.asarray(offset, dtype=float)
+    if start is None:
+        start = target_world + start_distance * np.array([math.cos(start_bearing),
+                                                          math.sin(start_bearing)])
+    names = tuple(f'n{i + 1}' for i in range(shape.shape[0]))
+    desired = tuple(float(d) for d in np.linalg.norm(shape - target[None, :], axis=1))
+    scn = {'neighbor_names': list(names), 'neighbor_positions': [float(v) for v in world.ravel()],
+           'formation_velocity': [float(v) for v in velocity],
+           'agent0_position': [float(v) for v in start], 'agent0_heading': float(heading),
+           'noise_std': 0.0}
+    scn.update(scenario_overrides or {})
+    sup = {'neighbor_names': list(names), 'desired_distances': list(desired),
+           'nominal_neighbor_positions': [float(v) for v in shape.ravel()]}
+    if shape.shape[0] == 2:
+        side = cross2(shape[1] - shape[0], target - shape[0])
+        sup['target_side'] = 1 if side >= 0 else -1
+    sup.update(supervisor_overrides or {})
+    return ScenarioConfig.from_params(scn), SupervisorConfig.from_params(sup)

@@ -172,6 +172,7 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     result.metrics = run_metrics(tgrid, err, switches, gated, in_set, threshold)
     if track_target:
         from formation_keeper.core.geometry import least_squares_target
-        target0 = least_squares_target(nbrs[0], desired, guess=agent0[-1])
-        result.target = target0[None, :] + (nbrs[:, 0, :] - nbrs[0, 0, :][None, :])
+        # The target moves with the formation; find it at the end (near agent 0), shift back.
+        target_end = least_squares_target(nbrs[-1], desired, guess=agent0[-1])
+        result.target = target_end[None, :] + (nbrs[:, 0, :] - nbrs[-1, 0, :][None, :])
     return result

@@ -1,0 +1,73 @@
+"""Plots a person would rather look at than read (matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+
+FloatArray = NDArray[np.float64]
+
+
+def _pyplot():  # type: ignore[no-untyped-def]
+    import matplotlib
+    matplotlib.use('Agg')
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def plot_run(path: str | Path, t: FloatArray, agent0: FloatArray, neighbors: FloatArray,
+             range_error: FloatArray, switch_times: Sequence[float],
+             speed: FloatArray | None = None, threshold: float | None = None,
+             title: str = '') -> Path:
+    """
+    Write a PNG: trajectories (left), range-error norm on a log axis with the switching
+    instants marked (top right) and the command speed (bottom right).
+    """
+    plt = _pyplot()
+    fig = plt.figure(figsize=(13, 6.5), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.3])
+    ax_traj = fig.add_subplot(grid[:, 0])
+    ax_err = fig.add_subplot(grid[0, 1])
+    ax_speed = fig.add_subplot(grid[1, 1], sharex=ax_err)
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    for i in range(neighbors.shape[1]):
+        c = colors[(i + 1) % len(colors)]
+        ax_traj.plot(neighbors[:, i, 0], neighbors[:, i, 1], '-', color=c, lw=1.0,
+                     label=f'neighbour {i + 1}')
+        ax_traj.plot(*neighbors[-1, i], 'o', color=c)
+    ax_traj.plot(agent0[:, 0], agent0[:, 1], '-', color=colors[0], lw=1.6, label='agent 0')
+    ax_traj.plot(*agent0[0], 's', color=colors[0], label='agent 0 start')
+    ax_traj.plot(*agent0[-1], 'o', color=colors[0])
+    for i in range(neighbors.shape[1]):
+        ax_traj.plot([agent0[-1, 0], neighbors[-1, i, 0]], [agent0[-1, 1], neighbors[-1, i, 1]],
+                     ':', color='grey', lw=0.8)
+    ax_traj.set_aspect('equal', adjustable='datalim')
+    ax_traj.set_xlabel('x [m]')
+    ax_traj.set_ylabel('y [m]')
+    ax_traj.set_title('trajectories (world frame)')
+    ax_traj.legend(loc='best', fontsize=8)
+    ax_traj.grid(alpha=0.3)
+    ax_err.semilogy(t, np.maximum(range_error, 1e-12), lw=1.2, label='range-error norm')
+    if threshold is not None:
+        ax_err.axhline(threshold, color='green', ls='--', lw=0.9, label=f'{threshold} m')
+    for k, ts in enumerate(switch_times):
+        ax_err.axvline(ts, color='red', alpha=0.25, lw=0.7,
+                       label='switch of G-hat' if k == 0 else None)
+    ax_err.set_ylabel('sqrt(sum (|x_i - x_0| - d_i)^2) [m]')
+    ax_err.set_title('range error (log) and switching instants')
+    ax_err.legend(loc='upper right', fontsize=8)
+    ax_err.grid(alpha=0.3, which='both')
+    if speed is not None:
+        ax_speed.plot(t, speed, lw=1.0, color=colors[3 % len(colors)])
+    ax_speed.set_xlabel('t [s]')
+    ax_speed.set_ylabel('command speed [m/s]')
+    ax_speed.grid(alpha=0.3)
+    if title:
+        fig.suptitle(title)
+    out = Path(path)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out

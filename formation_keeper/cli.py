@@ -1,0 +1,165 @@
+"""
+The ``formation-keeper`` command (also ``python -m formation_keeper``).
+
+Every sub-command turns user mistakes (:class:`FormationKeeperError`) into one line on stderr
+and exit code 2, never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+import sys
+import time
+from typing import Any, Callable, Sequence
+
+from formation_keeper.core.errors import FormationKeeperError
+
+EXIT_USER_ERROR = 2
+
+
+def _write_table(path: Path, columns: dict[str, Any]) -> None:
+    import numpy as np
+    names = list(columns)
+    data = np.column_stack([np.asarray(columns[k], dtype=float) for k in names])
+    if path.suffix == '.npz':
+        np.savez_compressed(path, **{k: np.asarray(v) for k, v in columns.items()})
+    else:
+        np.savetxt(path, data, delimiter=',', header=','.join(names), comments='', fmt='%.9g')
+
+
+def cmd_simulate(args: argparse.Namespace) -> int:
+    """Run a headless scenario and write metrics.json, a time series and a plot."""
+    import dataclasses
+
+    import numpy as np
+
+    from formation_keeper.analysis.plots import plot_run
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.simulate import simulate
+    from formation_keeper.core.supervisor import Supervisor
+
+    if not (args.duration > 0 and math.isfinite(args.duration)):
+        raise FormationKeeperError(f'--duration must be a positive number of seconds, got '
+                                   f'{args.duration}')
+    if not args.threshold > 0:
+        raise FormationKeeperError(f'--threshold must be positive (m), got {args.threshold}')
+    sf = ScenarioFile.load(args.config)
+    scenario = sf.scenario if args.seed is None else dataclasses.replace(sf.scenario,
+                                                                         seed=args.seed)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    sup = Supervisor(sf.supervisor)
+    bound = sup.dwell_time_bound() if args.dwell_bound else None
+    started = time.perf_counter()
+    result = simulate(scenario, sf.supervisor, args.duration, threshold=args.threshold,
+                      controller=sup)
+    elapsed = time.perf_counter() - started
+    metrics = dict(result.metrics)
+    metrics['parameter_set_balls'] = len(sup.pset.balls)
+    metrics['dwell_time_s'] = sf.supervisor.dwell_time
+    if bound is not None:
+        metrics['dwell_time_bound_s'] = bound
+    metrics['real_time_factor'] = args.duration / max(elapsed, 1e-9)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    series = out / ('timeseries.npz' if args.format == 'npz' else 'timeseries.csv')
+    _write_table(series, result.columns())
+    speed = np.hypot(result.velocity[:, 0], result.velocity[:, 1])
+    conv_txt = 'never' if metrics['convergence_time_s'] is None else \
+        f'{metrics["convergence_time_s"]:.2f}'
+    png = plot_run(out / 'plot.png', result.t, result.agent0, result.neighbors,
+                   result.range_error, result.switch_times, speed, args.threshold,
+                   title=f'{Path(args.config).name}: converged={metrics["converged"]} '
+                         f'in {conv_txt} s')
+    if bound is not None and sf.supervisor.dwell_time < bound:
+        print(f'warning: dwell_time {sf.supervisor.dwell_time} s is below the paper\'s '
+              f'sufficient bound {bound:.3g} s for this parameter set (the bound is '
+              'conservative; the default is chosen by measurement)', file=sys.stderr)
+    conv = metrics['convergence_time_s']
+    print(f'converged: {metrics["converged"]}'
+          + (f' in {conv:.2f} s' if conv is not None else '')
+          + f'; steady RMS {metrics["steady_rms_range_error_m"]:.4f} m; '
+          f'final {metrics["final_range_error_m"]:.4f} m; switches {metrics["switches"]}; '
+          f'gated {metrics["gated_samples"]}; {metrics["real_time_factor"]:.0f}x real time')
+    print(f'wrote {out / "metrics.json"}, {series}, {png}')
+    return 0
+
+
+def cmd_params(args: argparse.Namespace) -> int:
+    """Print the parameter tables (Markdown) that the README carries."""
+    from formation_keeper.core.config import NEIGHBOR_SIM_NODE_PARAMETERS, SUPERVISOR_PARAMETERS
+    tables = {'supervisor': SUPERVISOR_PARAMETERS, 'neighbor_sim': NEIGHBOR_SIM_NODE_PARAMETERS}
+    print(parameter_table(tables[args.node]))
+    return 0
+
+
+def parameter_table(specs: Sequence[Any]) -> str:
+    """Markdown table of a parameter spec table (name, type, default, unit, range, meaning)."""
+    lines = ['| parameter | type | default | unit | range | description |',
+             '| --- | --- | --- | --- | --- | --- |']
+    for s in specs:
+        default = s.default
+        if isinstance(default, float):
+            default = f'{default:.6g}'
+        rng = ''
+        if s.minimum is not None or s.maximum is not None:
+            lo = '' if s.minimum is None else f'{s.minimum:.6g}'
+            hi = '' if s.maximum is None else f'{s.maximum:.6g}'
+            rng = f'[{lo}, {hi}]'
+        desc = s.description.replace('|', '\\|')
+        lines.append(f'| `{s.name}` | {s.type} | `{default}` | {s.unit} | {rng} | {desc} |')
+    return '\n'.join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser of every sub-command."""
+    parser = argparse.ArgumentParser(
+        prog='formation-keeper',
+        description='Range-only formation keeping (Cao and Morse, ECC 2007): simulate, run, '
+                    'record and analyse.')
+    sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
+
+    p = sub.add_parser('simulate', help='run a headless scenario, write metrics, series, plot')
+    p.add_argument('config', help='scenario parameters file (neighbor_sim + supervisor)')
+    p.add_argument('--duration', type=float, default=60.0, help='simulated seconds (60)')
+    p.add_argument('--out', required=True, help='output directory')
+    p.add_argument('--threshold', type=float, default=0.05,
+                   help='convergence threshold on the range-error norm, m (0.05)')
+    p.add_argument('--seed', type=int, default=None, help='override the scenario seed')
+    p.add_argument('--format', choices=('csv', 'npz'), default='csv',
+                   help='time-series format (csv)')
+    p.add_argument('--dwell-bound', action='store_true',
+                   help='also compute the paper\'s dwell-time bound (a few seconds)')
+    p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
+    p.add_argument('node', choices=('supervisor', 'neighbor_sim'))
+    p.set_defaults(func=cmd_params)
+
+    for register in _EXTRA_COMMANDS:
+        register(sub)
+    return parser
+
+
+# Sub-commands living in other modules register themselves here (launch, bags, sweeps).
+_EXTRA_COMMANDS: list[Callable[[Any], None]] = []
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of ``formation-keeper``."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except FormationKeeperError as exc:
+        print(f'formation-keeper {args.command}: error: {exc}', file=sys.stderr)
+        return EXIT_USER_ERROR
+    except KeyboardInterrupt:
+        print(f'formation-keeper {args.command}: interrupted', file=sys.stderr)
+        return 130
+
+
+if __name__ == '__main__':
+    raise SystemExit(main())

@@ -1,0 +1,135 @@
+"""The guarantees of Cao and Morse (Sec. 4 of ALGORITHM.md), reproduced in closed loop."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from formation_keeper.core.geometry import rotation
+from formation_keeper.core.scenario import formation_scenario
+from formation_keeper.core.simulate import simulate
+
+
+def random_triangle(rng: np.random.Generator) -> np.ndarray:
+    """A non-degenerate triangle (smallest angle above 25 degrees), sides 2-6 m."""
+    while True:
+        pts = rng.uniform(-3, 3, size=(3, 2))
+        sides = [np.linalg.norm(pts[i] - pts[(i + 1) % 3]) for i in range(3)]
+        u, v = pts[1] - pts[0], pts[2] - pts[0]
+        area = 0.5 * abs(u[0] * v[1] - u[1] * v[0])
+        angles = []
+        for i in range(3):
+            a, b = pts[(i + 1) % 3] - pts[i], pts[(i + 2) % 3] - pts[i]
+            angles.append(math.degrees(math.acos(a @ b / np.linalg.norm(a) / np.linalg.norm(b))))
+        if min(angles) > 25 and 2.0 < min(sides) and max(sides) < 6.0 and area > 1.0:
+            return pts
+
+
+def fitted_rate(t: np.ndarray, dist: np.ndarray, lo: float, hi: float) -> float:
+    """Slope of -log(dist) where lo < dist < hi (least squares)."""
+    mask = (dist > lo) & (dist < hi)
+    slope = np.polyfit(t[mask], np.log(dist[mask]), 1)[0]
+    return float(-slope)
+
+
+CASES = list(range(8))
+
+
+@pytest.mark.parametrize('case', CASES)
+def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int) -> None:
+    """Claim 1: with no errors, x_0 -> x* at least as fast as exp(-lambda_0 t), to < 1e-4 m."""
+    rng = np.random.default_rng(100 + case)
+    shape = random_triangle(rng)
+    target = shape.mean(axis=0) + rotation(rng.uniform(0, 2 * math.pi)) @ [rng.uniform(3, 6), 0]
+    scn, sup = formation_scenario(
+        shape, target, orientation=rng.uniform(-math.pi, math.pi), offset=rng.uniform(-20, 20, 2),
+        velocity=rng.uniform(-0.5, 0.5, 2), start_distance=rng.uniform(1.0, 15.0),
+        start_bearing=rng.uniform(0, 2 * math.pi), heading=rng.uniform(-math.pi, math.pi),
+        supervisor_overrides={'max_speed': 0.0})
+    res = simulate(scn, sup, 80.0, track_target=True)
+    dist = np.linalg.norm(res.agent0 - res.target, axis=1)
+    assert dist[-1] < 1e-4
+    rate = fitted_rate(res.t, dist, 1e-8, 1e-1)
+    assert rate >= sup.convergence_rate, f'fitted rate {rate:.3f} < lambda_0'
+    assert res.metrics['ghat_stayed_in_parameter_set']
+
+
+def _steady(noise_bound: float, misalignment: float, seed: int = 3) -> float:
+    shape = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.4641]])
+    target = np.array([2.0, -2.0])
+    scn, sup = formation_scenario(shape, target, orientation=0.5, velocity=(0.3, 0.2),
+                                  heading=2.0, scenario_overrides={'noise_bound': noise_bound,
+                                                                   'seed': seed})
+    if misalignment:
+        d = np.array(sup.desired_distances) + misalignment * np.array([1.0, -1.0, 0.5])
+        sup = dataclasses.replace(sup, desired_distances=tuple(d))
+    res = simulate(scn, sup, 120.0)
+    return res.metrics['steady_rms_range_error_m']
+
+
+def test_bounded_noise_gives_bounded_error_growing_about_linearly() -> None:
+    """Claim 2: steady error bounded, and about proportional to the noise bound.
+
+    The median over four seeds per level: a single seed may switch to another ball at one
+    level and not at the next, which is bounded but not proportional.
+    """
+    errs = [float(np.median([_steady(b, 0.0, seed) for seed in (1, 2, 3, 4)]))
+            for b in (0.01, 0.02, 0.04)]
+    assert all(math.isfinite(e) for e in errs)
+    assert errs[0] < errs[1] < errs[2] < 0.1
+    for lo, hi in zip(errs, errs[1:]):
+        assert 1.5 < hi / lo < 2.6, errs
+
+
+def test_misalignment_gives_bounded_error_growing_about_linearly() -> None:
+    """Claim 2 with eps-bar: constant miss-alignment leaves a proportional error."""
+    errs = [_steady(0.0, m) for m in (0.02, 0.04, 0.08)]
+    assert errs[0] < errs[1] < errs[2] < 0.3
+    for lo, hi in zip(errs, errs[1:]):
+        assert 1.5 < hi / lo < 2.5, errs
+
+
+def test_two_neighbours_converge_from_near_the_target() -> None:
+    """Claim 3 (Sec. 7): n = 2 works from near the target, with the mirror chosen by the prior."""
+    shape = np.array([[0.0, 0.0], [4.0, 0.0]])
+    target = np.array([2.0, -2.5])
+    scn, sup = formation_scenario(shape, target, orientation=0.3, velocity=(0.2, 0.1),
+                                  start_distance=0.5, start_bearing=1.0, heading=0.4,
+                                  supervisor_overrides={'heading_uncertainty': 0.5,
+                                                        'nominal_heading': 0.6})
+    res = simulate(scn, sup, 60.0, track_target=True)
+    assert np.linalg.norm(res.agent0[-1] - res.target[-1]) < 1e-3
+
+
+def test_four_neighbours_converge() -> None:
+    """n = 4: e in R^3, G 3 x 2 with a left inverse (Sec. 7)."""
+    shape = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
+    target = np.array([2.0, -2.0])
+    scn, sup = formation_scenario(shape, target, orientation=-0.8, velocity=(0.3, -0.1),
+                                  start_distance=8.0, start_bearing=2.0, heading=1.3)
+    res = simulate(scn, sup, 60.0, track_target=True)
+    assert np.linalg.norm(res.agent0[-1] - res.target[-1]) < 1e-4
+
+
+def test_parameter_set_prevents_drift_under_noise() -> None:
+    """Why P matters (Sec. 5): the unconstrained minimiser drifts under 5 cm noise; balls do not."""
+    shape = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.4641]])
+    target = np.array([2.0, -2.0])
+    out = {}
+    for mode in ('unconstrained', 'heading_cover'):
+        scn, sup = formation_scenario(
+            shape, target, orientation=0.5, velocity=(0.3, 0.2), heading=2.0,
+            scenario_overrides={'noise_std': 0.05, 'seed': 7},
+            supervisor_overrides={'parameter_set': mode, 'max_speed': 0.0})
+        res = simulate(scn, sup, 300.0)
+        g = res.g_hat.reshape(-1, 2, 2)
+        out[mode] = (res.metrics, float(np.max(np.linalg.norm(g, axis=(1, 2)))))
+    cover, cover_gmax = out['heading_cover']
+    free, free_gmax = out['unconstrained']
+    assert cover['steady_rms_range_error_m'] < 0.03
+    assert cover['ghat_stayed_in_parameter_set']
+    assert not free['ghat_stayed_in_parameter_set']
+    assert free_gmax > 10 * cover_gmax or free['steady_rms_range_error_m'] > 1.0

@@ -1,0 +1,199 @@
+"""E, C, M and S, each on its own, against closed forms and a fine ODE solver."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.integrate import solve_ivp
+from scipy.linalg import expm
+
+from formation_keeper.core.config import SupervisorConfig
+from formation_keeper.core.controller import CertaintyEquivalenceController
+from formation_keeper.core.estimator import MultiEstimator
+from formation_keeper.core.linear import A0, B, C, double_pole_gains
+from formation_keeper.core.monitor import Monitor
+from formation_keeper.core.parameter_set import Ball, ParameterSet
+from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.switching import DwellTimeSwitching
+
+TRIANGLE = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284, 5.4641],
+            'nominal_neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.4641]}
+
+
+def test_gains_place_double_poles() -> None:
+    """f and k give (s + p)^2 for A = A_0 - b f and A_0 + k c (Sec. 3)."""
+    f, k = double_pole_gains(1.5)
+    for mat in (A0 - np.outer(B, f), A0 + np.outer(k, C)):
+        np.testing.assert_allclose(np.sort(np.linalg.eigvals(mat).real), [-1.5, -1.5],
+                                   atol=1e-6)
+
+
+def test_estimator_error_obeys_r_dot_equals_r_a() -> None:
+    """R = Z_1 + G Z_2 - Q satisfies dR/dt = R A without errors (eqs. 25-26, misprint fixed)."""
+    rng = np.random.default_rng(3)
+    g = rng.standard_normal((2, 2)) + 2 * np.eye(2)
+    f, _ = double_pole_gains(1.5)
+    est = MultiEstimator(2, f)
+    z1 = rng.standard_normal((2, 2))
+    z2 = rng.standard_normal((2, 2))
+    q = rng.standard_normal((2, 2))
+
+    def u_of(t: float) -> np.ndarray:
+        return np.array([math.sin(t), math.cos(2 * t)])
+
+    def rhs(t: float, s: np.ndarray) -> np.ndarray:
+        a1, a2, qq = s[:4].reshape(2, 2), s[4:8].reshape(2, 2), s[8:].reshape(2, 2)
+        u = u_of(t)
+        e = qq @ B                        # e = Q b without errors
+        d1, d2 = est.derivative(a1, a2, e, u)
+        dq = qq @ A0 + np.outer(g @ u, C)  # Q' = Q A_0 + G u c (eqs. 15-16)
+        return np.concatenate([d1.ravel(), d2.ravel(), dq.ravel()])
+
+    sol = solve_ivp(rhs, (0, 3), np.concatenate([z1.ravel(), z2.ravel(), q.ravel()]),
+                    rtol=1e-11, atol=1e-12)
+    end = sol.y[:, -1]
+    r0 = z1 + g @ z2 - q
+    r3 = end[:4].reshape(2, 2) + g @ end[4:8].reshape(2, 2) - end[8:].reshape(2, 2)
+    np.testing.assert_allclose(r3, r0 @ expm(est.a * 3.0), atol=1e-8)
+
+
+def test_controller_with_true_g_gives_q_dot_q_a0_plus_kc() -> None:
+    """Eq. 27 with Ĝ = G and R = 0: Q' = Q (A_0 + k c)."""
+    rng = np.random.default_rng(4)
+    g = rng.standard_normal((3, 2))      # n = 4: left inverse
+    _, k = double_pole_gains(1.5)
+    ctrl = CertaintyEquivalenceController(k)
+    q = g @ rng.standard_normal((2, 2))  # columns in range(G)
+    z2 = rng.standard_normal((2, 2))
+    z1 = q - g @ z2                      # R = 0
+    u = ctrl.rate(g, z1, z2)
+    np.testing.assert_allclose(q @ A0 + np.outer(g @ u, C), q @ (A0 + np.outer(k, C)),
+                               atol=1e-10)
+
+
+def test_monitor_signal_is_the_weighted_integral() -> None:
+    """Eq. 29: trace([I P] W [I P]^T) equals the forgetting integral of the readout error."""
+    mon = Monitor(2, 0.3)
+    rng = np.random.default_rng(5)
+    p = rng.standard_normal((2, 2))
+    phis = rng.standard_normal((400, 4))
+    dt = 0.01
+    integral = 0.0
+    w = np.zeros((4, 4))
+    for i, phi in enumerate(phis):
+        w = math.exp(-2 * 0.3 * dt) * w + np.outer(phi, phi) * dt
+        err = phi[:2] + p @ phi[2:]        # [I P] phi = ê_P - e
+        integral = math.exp(-2 * 0.3 * dt) * integral + float(err @ err) * dt
+    mon.w = w
+    assert mon.signal(p) == pytest.approx(integral, rel=1e-12)
+
+
+def test_switching_respects_dwell_time_and_computation_time() -> None:
+    """Switches are >= tau_D apart; X is sampled tau_C before the decision."""
+    balls = [Ball(np.eye(2) * 3, 1.0), Ball(-np.eye(2) * 3, 1.0)]
+    pset = ParameterSet(balls, balls[0].center)
+    logic = DwellTimeSwitching(pset, dwell_time=1.0, computation_time=0.2)
+    w22 = np.eye(2)
+    switch_times = []
+    t = 0.0
+    dt = 0.01
+    for i in range(1000):
+        t += dt
+        target = -3 * np.eye(2) if (i // 150) % 2 else 3 * np.eye(2) + 0.1 * (i % 7)
+        event = logic.advance(dt, -target @ w22, w22, 0.0)
+        if event is not None and event.switched:
+            switch_times.append(t)
+    assert len(switch_times) >= 4
+    assert np.min(np.diff(switch_times)) >= 1.0 - 1e-9
+
+
+def test_no_switch_when_the_current_estimate_is_best() -> None:
+    """M(X, P_X) < M(X, Ĝ) is strict: the optimal estimate is kept."""
+    c = np.eye(2) * 3
+    pset = ParameterSet([Ball(c, 1.0)], c)
+    logic = DwellTimeSwitching(pset, 1.0, 0.0)
+    for _ in range(500):
+        logic.advance(0.01, -c @ np.eye(2), np.eye(2), 0.0)
+    assert logic.switches == 0
+
+
+def _rhs_17(cfg: SupervisorConfig, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
+    """The 17 ODEs of Sec. 3 written out directly, for a reference solution."""
+    f, k = double_pole_gains(1.5 * cfg.estimator_margin)
+    a = A0 - np.outer(B, f)
+    lam0 = cfg.convergence_rate
+
+    def rhs(t: float, s: np.ndarray) -> np.ndarray:
+        z1, z2 = s[:4].reshape(2, 2), s[4:8].reshape(2, 2)
+        w = s[10:].reshape(4, 4)
+        u = np.linalg.solve(g_hat, (z1 + g_hat @ z2) @ k)
+        phi = np.concatenate([z1 @ B - e, z2 @ B])
+        return np.concatenate([(z1 @ a + np.outer(e, f)).ravel(),
+                               (z2 @ a + np.outer(u, C)).ravel(), u,
+                               (-2 * lam0 * w + np.outer(phi, phi)).ravel()])
+    return rhs
+
+
+def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
+    """Exact E, C, u_0 agree with DOP853 at 1e-9; Simpson on M at 1e-6 (h = 0.02 s)."""
+    cfg = SupervisorConfig.from_params({**TRIANGLE, 'max_speed': 0.0, 'dwell_time': 100.0,
+                                        'computation_time': 0.0, 'gate_enabled': False})
+    sup = Supervisor(cfg)
+    ranges = np.array([3.0, 2.5, 6.0])
+    for i in range(3):
+        sup.add_range(i, 0.0, float(ranges[i]))
+    sup.update(0.0)
+    e = sup.snapshot().e
+    state = np.zeros(26)
+    t = 0.0
+    for tick in range(1, 26):
+        t_new = tick * 0.02 + (0.003 if tick % 3 else 0.0)  # irregular steps
+        sol = solve_ivp(_rhs_17(cfg, sup.g_hat, e), (t, t_new), state, rtol=1e-12,
+                        atol=1e-14, method='DOP853')
+        state = sol.y[:, -1]
+        for i in range(3):
+            sup.add_range(i, t_new, float(ranges[i]))
+        sup.update(t_new)
+        t = t_new
+    snap = sup.snapshot()
+    np.testing.assert_allclose(snap.velocity, state[8:10], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(sup.monitor.w, state[10:].reshape(4, 4), rtol=1e-6,
+                               atol=1e-10)
+
+
+def test_saturation_drives_the_estimator_with_the_applied_rate() -> None:
+    """With max_speed binding, |u_0| <= max_speed and Z_2 follows the applied rate (Sec. 6)."""
+    cfg = SupervisorConfig.from_params({**TRIANGLE, 'max_speed': 0.5, 'gate_enabled': False})
+    sup = Supervisor(cfg)
+    ranges = [12.0, 11.0, 15.0]
+    for i in range(3):
+        sup.add_range(i, 0.0, ranges[i])
+    sup.update(0.0)
+    saturated = 0
+    for tick in range(1, 200):
+        t = tick * 0.02
+        z2_before = sup._xi[4:8].reshape(2, 2).copy()
+        u_before = sup.velocity
+        for i in range(3):
+            sup.add_range(i, t, ranges[i])
+        cmd = sup.update(t)
+        assert np.linalg.norm(cmd.velocity) <= 0.5 + 1e-12
+        if cmd.saturated:
+            saturated += 1
+            ubar = (cmd.velocity - u_before) / 0.02
+            # Z_2' = Z_2 A + ubar c with ubar held: exact solution over the step.
+            a = sup.estimator.a
+            aug = np.zeros((3, 3))
+            aug[:2, :2] = a.T
+            aug[:2, 2] = C
+            expected = np.zeros((2, 2))
+            for row in range(2):
+                big = np.zeros((3, 3))
+                big[:2, :2] = a.T
+                big[:2, 2] = C * ubar[row]
+                x = expm(big * 0.02) @ np.concatenate([z2_before[row], [1.0]])
+                expected[row] = x[:2]
+            np.testing.assert_allclose(sup._xi[4:8].reshape(2, 2), expected, atol=1e-10)
+    assert saturated > 10
