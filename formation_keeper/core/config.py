@@ -47,8 +47,8 @@ def _spec(name: str, type_: str, default: Any, unit: str, description: str,
     return ParameterSpec(name, type_, default, unit, description, minimum, maximum, read_only)
 
 
-# Defaults of the design constants were chosen by measurement: see docs/tuning.md and
-# benchmarks/tune_defaults.py (standard triangle, 5 cm noise, 50 Hz, full-circle heading).
+# Defaults of the design constants were chosen by measurement (docs/tuning.md,
+# benchmarks/tune_defaults.py): standard triangle, 5 cm noise, 50 Hz, full-circle heading.
 SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('neighbor_names', STRING_ARRAY, ['n1', 'n2', 'n3'], '',
           'Neighbour names; ranges arrive on range/<name>. At least two.'),
@@ -86,7 +86,7 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('estimator_margin', DOUBLE, 0.6, '1/s',
           'lambda: stability margin of the multi-estimator and of the controller poles '
           '(eqs. 25-27; both double poles at -1.5 lambda).', 1e-3, 100.0),
-    _spec('convergence_rate', DOUBLE, 0.3, '1/s',
+    _spec('convergence_rate', DOUBLE, 0.2, '1/s',
           'lambda_0 in (0, lambda): forgetting rate of the monitor (eq. 28) and the '
           'guaranteed closed-loop rate.', 1e-4, 100.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
@@ -305,7 +305,7 @@ class SupervisorConfig:
     ball_margin: float = 0.5
     max_speed: float = 2.0
     estimator_margin: float = 0.6
-    convergence_rate: float = 0.3
+    convergence_rate: float = 0.2
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0
