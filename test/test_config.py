@@ -11,8 +11,12 @@ import sys
 import pytest
 
 from formation_keeper.core.config import (
-    load_params_file, ScenarioConfig, ScenarioFile, SCENARIO_PARAMETERS, SupervisorConfig,
+    load_params_file,
+    SCENARIO_PARAMETERS,
+    ScenarioConfig,
+    ScenarioFile,
     SUPERVISOR_PARAMETERS,
+    SupervisorConfig,
 )
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
 

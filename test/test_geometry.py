@@ -7,7 +7,11 @@ import pytest
 
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import (
-    circle_intersection, error_vector, g_matrix, least_squares_target, nominal_geometry,
+    circle_intersection,
+    error_vector,
+    g_matrix,
+    least_squares_target,
+    nominal_geometry,
     rotation,
 )
 
@@ -57,7 +61,7 @@ def test_collinear_shape_is_refused() -> None:
 
 
 def test_two_circles_that_do_not_meet_are_refused() -> None:
-    """n = 2 with no intersection: no target exists."""
+    """N = 2 with no intersection: no target exists."""
     with pytest.raises(ConfigError, match='desired_distances'):
         circle_intersection(np.zeros(2), np.array([10.0, 0.0]), 2.0, 3.0, 1)
 

@@ -105,7 +105,7 @@ def test_two_neighbours_converge_from_near_the_target() -> None:
 
 
 def test_four_neighbours_converge() -> None:
-    """n = 4: e in R^3, G 3 x 2 with a left inverse (Sec. 7)."""
+    """N = 4: e in R^3, G 3 x 2 with a left inverse (Sec. 7)."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
     target = np.array([2.0, -2.0])
     scn, sup = formation_scenario(shape, target, orientation=-0.8, velocity=(0.3, -0.1),
@@ -115,7 +115,7 @@ def test_four_neighbours_converge() -> None:
 
 
 def test_parameter_set_prevents_drift_under_noise() -> None:
-    """Why P matters (Sec. 5): the unconstrained minimiser drifts under 5 cm noise; balls do not."""
+    """Why P matters (Sec. 5): unconstrained, G-hat drifts under 5 cm noise; balls hold."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.4641]])
     target = np.array([2.0, -2.0])
     out = {}

@@ -11,7 +11,11 @@ from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import sigma_min
 from formation_keeper.core.parameter_set import (
-    Ball, ball_argmin, build_parameter_set, objective, ParameterSet,
+    Ball,
+    ball_argmin,
+    build_parameter_set,
+    objective,
+    ParameterSet,
 )
 
 TRIANGLE = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284, 5.4641],

@@ -23,7 +23,7 @@ TRIANGLE = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8
 
 
 def test_gains_place_double_poles() -> None:
-    """f and k give (s + p)^2 for A = A_0 - b f and A_0 + k c (Sec. 3)."""
+    """F and k give (s + p)^2 for A = A_0 - b f and A_0 + k c (Sec. 3)."""
     f, k = double_pole_gains(1.5)
     for mat in (A0 - np.outer(B, f), A0 + np.outer(k, C)):
         np.testing.assert_allclose(np.sort(np.linalg.eigvals(mat).real), [-1.5, -1.5],
@@ -82,7 +82,7 @@ def test_monitor_signal_is_the_weighted_integral() -> None:
     dt = 0.01
     integral = 0.0
     w = np.zeros((4, 4))
-    for i, phi in enumerate(phis):
+    for phi in phis:
         w = math.exp(-2 * 0.3 * dt) * w + np.outer(phi, phi) * dt
         err = phi[:2] + p @ phi[2:]        # [I P] phi = ê_P - e
         integral = math.exp(-2 * 0.3 * dt) * integral + float(err @ err) * dt

@@ -3,9 +3,9 @@ Configuration: ROS 2 parameters files turned into frozen, validated dataclasses.
 
 A scenario file has two sections, ``neighbor_sim`` (the truth) and ``supervisor`` (what agent 0
 knows), each ``{ros__parameters: {...}}`` with flat arrays only, so the same file feeds the ROS
-nodes with ``--params-file``. Every user-facing parameter is listed once in :data:`SUPERVISOR_PARAMETERS`
-or :data:`SCENARIO_PARAMETERS` with its type, default, unit, bounds and description; the ROS nodes
-build their ``ParameterDescriptor`` objects from these tables, and the README's tables are
+nodes with ``--params-file``. Every user-facing parameter is listed once in
+:data:`SUPERVISOR_PARAMETERS` or :data:`SCENARIO_PARAMETERS` with its type, default, unit,
+bounds and description; the ROS nodes build their ``ParameterDescriptor`` objects from these tables, and the README's tables are
 generated from them (``formation-keeper params``), so documentation and code cannot disagree.
 """
 
@@ -58,7 +58,7 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'Neighbour positions in the formation frame, flat [x1, y1, x2, y2, ...]: the shape '
           'agent 0 believes in (only differences matter).'),
     _spec('nominal_heading', DOUBLE, 0.0, 'rad',
-          'Best guess of the heading of agent 0\'s command frame relative to the formation '
+          "Best guess of the heading of agent 0's command frame relative to the formation "
           'frame.', -2 * math.pi, 2 * math.pi),
     _spec('heading_uncertainty', DOUBLE, math.pi, 'rad',
           'Half-width of the heading interval the parameter set covers (pi = full circle).',
@@ -94,8 +94,8 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('computation_time', DOUBLE, 0.1, 's',
           'tau_C <= tau_D: time allowed for the argmin over P before a switch.', 0.0, 1000.0),
     _spec('switch_hysteresis', DOUBLE, 0.0, '',
-          'Switch only if the candidate\'s monitoring signal is below (1 - h) times the '
-          'current one (0 = the paper\'s logic).', 0.0, 0.5),
+          "Switch only if the candidate's monitoring signal is below (1 - h) times the "
+          "current one (0 = the paper's logic).", 0.0, 0.5),
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
@@ -108,11 +108,11 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'Smallest innovation gate: residuals beyond it (plus the terms below) are outliers.',
           0.0, 100.0),
     _spec('gate_sigmas', DOUBLE, 5.0, '',
-          'Gate width in units of the link\'s running residual scale.', 0.0, 100.0),
+          "Gate width in units of the link's running residual scale.", 0.0, 100.0),
     _spec('gate_rate', DOUBLE, 2.0, 'm/s',
-          'Gate growth per second since the link\'s last accepted sample.', 0.0, 100.0),
+          "Gate growth per second since the link's last accepted sample.", 0.0, 100.0),
     _spec('gate_reset_count', INTEGER, 10, '',
-          'After this many consecutive rejections the link\'s tracker restarts at their '
+          "After this many consecutive rejections the link's tracker restarts at their "
           'median (a real jump is not an outlier).', 2, 10000),
 )
 
@@ -125,13 +125,13 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
           'Common neighbour velocity v, world frame (eq. 1).'),
     _spec('agent0_position', DOUBLE_ARRAY, [0.0, 0.0], 'm', 'Agent 0 position at t = 0.'),
     _spec('agent0_heading', DOUBLE, 0.0, 'rad',
-          'Heading of agent 0\'s command frame in the world (unknown to the supervisor).',
+          "Heading of agent 0's command frame in the world (unknown to the supervisor).",
           -2 * math.pi, 2 * math.pi),
     _spec('range_rate', DOUBLE, 50.0, 'Hz', 'Range samples per second per link.', 0.1, 1000.0),
     _spec('noise_std', DOUBLE, 0.05, 'm', 'Gaussian range noise (standard deviation).',
           0.0, 100.0),
     _spec('noise_bound', DOUBLE, 0.0, 'm',
-          'Bounded uniform noise in [-b, b] (the paper\'s assumption), added to the '
+          "Bounded uniform noise in [-b, b] (the paper's assumption), added to the "
           'Gaussian.', 0.0, 100.0),
     _spec('outlier_rate', DOUBLE, 0.0, '', 'Probability that a sample is an NLOS outlier.',
           0.0, 1.0),

@@ -1,9 +1,9 @@
-"""
+r"""
 The certainty-equivalence multi-controller C (eq. 27) and the integrator of eq. 11.
 
 .. math::
 
-    u = \\hat G^{+} (Z_1 + \\hat G Z_2) k = \\hat G^{+} Z_1 k + Z_2 k, \\qquad \\dot u_0 = u,
+    u = \hat G^{+} (Z_1 + \hat G Z_2) k = \hat G^{+} Z_1 k + Z_2 k, \qquad \dot u_0 = u,
 
 where ``Ĝ^+`` is the inverse (n = 2, 3) or left inverse (n >= 4) of the current estimate. With
 ``Ĝ = G`` and a converged estimator this gives ``Q̇ = Q (A_0 + k c)`` (Sec. 3).

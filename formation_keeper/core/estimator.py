@@ -1,11 +1,11 @@
-"""
+r"""
 The multi-estimator E (eqs. 25-26).
 
 States ``Z_1`` (n_e x 2) and ``Z_2`` (2 x 2) obey
 
 .. math::
 
-    \\dot Z_1 = Z_1 A + e f, \\qquad \\dot Z_2 = Z_2 A + u c,
+    \dot Z_1 = Z_1 A + e f, \qquad \dot Z_2 = Z_2 A + u c,
 
 with ``A = A_0 - b f`` of stability margin lambda, and the readout for a candidate ``P`` is
 ``ê_P = (Z_1 + P Z_2) b``. The input is ``u`` (the rate of agent 0's velocity command), not the

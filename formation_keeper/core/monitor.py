@@ -1,11 +1,11 @@
-"""
+r"""
 The monitor M (eqs. 28-29).
 
 .. math::
 
-    \\dot W = -2 \\lambda_0 W + \\phi \\phi^T, \\quad \\phi = [Z_1 b - e; Z_2 b], \\quad
-    \\mu_P = \\operatorname{tr}([I\\ P] W [I\\ P]^T)
-          = \\int e^{-2 \\lambda_0 (t-s)} \\|ê_P - e\\|^2 ds.
+    \dot W = -2 \lambda_0 W + \phi \phi^T, \quad \phi = [Z_1 b - e; Z_2 b], \quad
+    \mu_P = \operatorname{tr}([I\ P] W [I\ P]^T)
+          = \int e^{-2 \lambda_0 (t-s)} \|ê_P - e\|^2 ds.
 
 Only the blocks ``W_12`` and ``W_22`` move the minimiser; ``tr W_11`` is a common offset, kept for
 reporting the monitoring signal itself.

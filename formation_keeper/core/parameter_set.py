@@ -21,7 +21,12 @@ from scipy.linalg import expm
 
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import (
-    circle_intersection, cross2, error_dim, nominal_geometry, NominalGeometry, sigma_min,
+    circle_intersection,
+    cross2,
+    error_dim,
+    nominal_geometry,
+    NominalGeometry,
+    sigma_min,
 )
 
 if TYPE_CHECKING:
@@ -143,7 +148,7 @@ class ParameterSet:
         return any(b.contains(p) for b in self.balls)
 
     def in_cover(self, p: FloatArray) -> bool:
-        """Whether ``p`` lies in the ball cover (for the unconstrained set: its reference cover)."""
+        """Whether ``p`` lies in the ball cover (unconstrained set: its reference cover)."""
         return any(b.contains(p) for b in self.balls)
 
     def argmin(self, w12: FloatArray, w22: FloatArray) -> tuple[FloatArray, float]:

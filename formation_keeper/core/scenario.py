@@ -83,7 +83,8 @@ def range_error_norm(neighbors: FloatArray, x0: FloatArray, desired: FloatArray)
 
 def formation_scenario(shape: FloatArray, target: FloatArray, *, orientation: float = 0.0,
                        offset: Sequence[float] = (0.0, 0.0),
-                       velocity: Sequence[float] = (0.0, 0.0), start: Sequence[float] | None = None,
+                       velocity: Sequence[float] = (0.0, 0.0),
+                       start: Sequence[float] | None = None,
                        start_distance: float = 8.0, start_bearing: float = 0.0,
                        heading: float = 0.0, scenario_overrides: dict | None = None,
                        supervisor_overrides: dict | None = None

@@ -157,8 +157,8 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
             g_hat[tick] = sup.g_hat.ravel()
     rel = nbrs - agent0[:, None, :]
     ranges_true = np.linalg.norm(rel, axis=2)
-    err = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
-    tgrid = np.arange(ticks) * dt
+    err: FloatArray = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
+    tgrid: FloatArray = np.arange(ticks, dtype=float) * dt
     gated = 0
     in_set = True
     if sup is not None:
