@@ -74,7 +74,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                    title=f'{Path(args.config).name}: converged={metrics["converged"]} '
                          f'in {conv_txt} s')
     if bound is not None and sf.supervisor.dwell_time < bound:
-        print(f'warning: dwell_time {sf.supervisor.dwell_time} s is below the paper\'s '
+        print(f"warning: dwell_time {sf.supervisor.dwell_time} s is below the paper's "
               f'sufficient bound {bound:.3g} s for this parameter set (the bound is '
               'conservative; the default is chosen by measurement)', file=sys.stderr)
     conv = metrics['convergence_time_s']
@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument('--format', choices=('csv', 'npz'), default='csv',
                    help='time-series format (csv)')
     p.add_argument('--dwell-bound', action='store_true',
-                   help='also compute the paper\'s dwell-time bound (a few seconds)')
+                   help="also compute the paper's dwell-time bound (a few seconds)")
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')

@@ -5,8 +5,9 @@ A scenario file has two sections, ``neighbor_sim`` (the truth) and ``supervisor`
 knows), each ``{ros__parameters: {...}}`` with flat arrays only, so the same file feeds the ROS
 nodes with ``--params-file``. Every user-facing parameter is listed once in
 :data:`SUPERVISOR_PARAMETERS` or :data:`SCENARIO_PARAMETERS` with its type, default, unit,
-bounds and description; the ROS nodes build their ``ParameterDescriptor`` objects from these tables, and the README's tables are
-generated from them (``formation-keeper params``), so documentation and code cannot disagree.
+bounds and description; the ROS nodes build their ``ParameterDescriptor`` objects from these
+tables, and the README's tables are generated from them (``formation-keeper params``), so
+documentation and code cannot disagree.
 """
 
 from __future__ import annotations
