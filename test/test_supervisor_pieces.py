@@ -174,7 +174,7 @@ def test_saturation_drives_the_estimator_with_the_applied_rate() -> None:
     saturated = 0
     for tick in range(1, 200):
         t = tick * 0.02
-        z2_before = sup._xi[4:8].reshape(2, 2).copy()
+        z2_before = sup.estimator_state[1]
         u_before = sup.velocity
         for i in range(3):
             sup.add_range(i, t, ranges[i])
@@ -195,5 +195,5 @@ def test_saturation_drives_the_estimator_with_the_applied_rate() -> None:
                 big[:2, 2] = C * ubar[row]
                 x = expm(big * 0.02) @ np.concatenate([z2_before[row], [1.0]])
                 expected[row] = x[:2]
-            np.testing.assert_allclose(sup._xi[4:8].reshape(2, 2), expected, atol=1e-10)
+            np.testing.assert_allclose(sup.estimator_state[1], expected, atol=1e-10)
     assert saturated > 10

@@ -4,10 +4,13 @@ The supervisor: estimator E, controller C, integrator, monitor M and switching l
 Sampled data (ALGORITHM.md Sec. 6): ranges arrive per link at their own times, some lost, some
 outliers. Each valid sample goes through its link's gate and, if accepted, becomes the held range
 of that link. At each control tick ``update(t)`` integrates the 17 ODEs (n = 3) from the previous
-tick with the error ``e`` held (zero-order hold) and ``Ĝ`` fixed. That closed loop is linear in
-``xi = [vec Z_1, vec Z_2, u_0, e]``, so it is integrated exactly with a matrix exponential
-(cached per step length and ``Ĝ``); the monitor, quadratic in ``xi``, is integrated with
-Simpson's rule on the exact trajectory (error O(h^5) per step). The logic S then advances, and
+tick with the error ``e`` held (zero-order hold) and ``Ĝ`` fixed. That closed loop is linear, and
+``Ĝ`` enters it only as a left factor: the rows of ``W = Ĝ^+ Z_1`` obey the same equation as the
+rows of ``Z_1`` (eq. 25), and then ``Z_2' = Z_2 (A + k c) + W k c`` and ``u_0' = (W + Z_2) k``
+(eqs. 26-27, 11). So one 6-state row system ``[w, eps, z_2, u_0]``, the same for every ``Ĝ``, is
+integrated exactly with a matrix exponential cached per step length; switching costs nothing.
+The monitor, quadratic in the state, is integrated with Simpson's rule on that exact trajectory
+(error O(h^5) per step). The logic S then advances, and
 the command is the integrator state ``u_0`` (eq. 11), saturated to ``max_speed``. When the
 saturation binds, the step is redone with the rate actually applied driving the estimator, so the
 estimator is never fed a command the robot did not get.
@@ -28,7 +31,7 @@ from formation_keeper.core.controller import CertaintyEquivalenceController
 from formation_keeper.core.estimator import MultiEstimator
 from formation_keeper.core.gate import RangeGate
 from formation_keeper.core.geometry import error_dim, error_vector
-from formation_keeper.core.linear import B, double_pole_gains
+from formation_keeper.core.linear import B, C, double_pole_gains
 from formation_keeper.core.monitor import Monitor
 from formation_keeper.core.parameter_set import build_parameter_set, dwell_time_bound
 from formation_keeper.core.switching import DwellTimeSwitching, SwitchEvent
@@ -92,19 +95,13 @@ class SupervisorState:
 
 
 @dataclass
-class _Discretisation:
-    phi: FloatArray        # xi(h) = phi @ xi(0)
-    phi3: FloatArray       # stacked monitor vectors at 0, h/2, h
-    weights: FloatArray    # Simpson weights with the exponential forgetting folded in
-    decay: float
+class _RowTransition:
+    """Transition matrices of the row system over ``h`` (see ``Supervisor._transition``)."""
 
-
-@dataclass
-class _SatDiscretisation:
-    phi: FloatArray        # [z; e; ubar](h) = phi @ [z; e; ubar](0), ubar the applied rate
-    phi3: FloatArray
-    weights: FloatArray
-    decay: float
+    both: FloatArray       # [T(h/2) | T(h)], 6 x 12, row convention x(t) = x(0) T(t)
+    sat_both: FloatArray   # the same for the saturated row system [z_2, ubar], 3 x 6
+    weights: FloatArray    # Simpson weights at 0, h/2, h with the forgetting folded in
+    decay: float           # exp(-2 lambda_0 h)
 
 
 class Supervisor:
@@ -128,22 +125,7 @@ class Supervisor:
         self.monitor = Monitor(self.n_e, config.convergence_rate)
         self.logic = DwellTimeSwitching(self.pset, config.dwell_time, config.computation_time,
                                         config.switch_hysteresis)
-        m = self.n_e
-        self._nz = 2 * m + 4
-        self._iu = slice(self._nz, self._nz + 2)
-        self._ie = slice(self._nz + 2, self._nz + 2 + m)
-        self._dim = self._nz + 2 + m
-        f_mat, b_e, b_u = self.estimator.matrices()
-        self._f_mat, self._b_e, self._b_u = f_mat, b_e, b_u
-        # phi = C_phi z + D_phi e (eq. 28).
-        c_phi = np.zeros((m + 2, self._nz))
-        for i in range(m):
-            c_phi[i, 2 * i] = 1.0           # (Z_1 b)_i = Z_1[i, 0]
-        c_phi[m, 2 * m] = 1.0               # (Z_2 b)_0 = Z_2[0, 0]
-        c_phi[m + 1, 2 * m + 2] = 1.0       # (Z_2 b)_1 = Z_2[1, 0]
-        self._c_phi = c_phi
-        self._cache: OrderedDict[float, _Discretisation] = OrderedDict()
-        self._sat_cache: OrderedDict[float, _SatDiscretisation] = OrderedDict()
+        self._cache: OrderedDict[float, _RowTransition] = OrderedDict()
         self.gates = [RangeGate(config.gate_floor, config.gate_sigmas, config.gate_rate,
                                 config.gate_reset_count, config.gate_enabled)
                       for _ in range(self.n)]
@@ -152,10 +134,15 @@ class Supervisor:
     # ----------------------------------------------------------------------------- state
     def reset(self, clear_counters: bool = False) -> None:
         """Return every state to its initial value (the counters survive unless asked)."""
-        self._xi = np.zeros(self._dim)
-        self.monitor.w = np.zeros((self.n_e + 2, self.n_e + 2))
+        m = self.n_e
+        self._z1 = np.zeros((m, 2))
+        self._z2 = np.zeros((2, 2))
+        self._u0 = np.zeros(2)
+        self._e = np.zeros(m)
+        self._rows = np.zeros((m + 2, 6))
+        self.monitor.w = np.zeros((m + 2, m + 2))
         self.logic.reset()
-        self._cache.clear()
+        self._g_pinv = np.linalg.pinv(self.logic.g_hat)
         self._t_prev = math.nan
         self._started = False
         self._saturated = False
@@ -179,7 +166,12 @@ class Supervisor:
     @property
     def velocity(self) -> FloatArray:
         """The current command ``u_0`` (agent 0's frame)."""
-        return self._xi[self._iu].copy()
+        return self._u0.copy()
+
+    @property
+    def estimator_state(self) -> tuple[FloatArray, FloatArray]:
+        """Copies of ``(Z_1, Z_2)`` of the multi-estimator (eqs. 25-26)."""
+        return self._z1.copy(), self._z2.copy()
 
     def dwell_time_bound(self) -> float:
         """Smallest ``tau_D`` meeting the paper's condition for this P, lambda, lambda_0."""
@@ -213,88 +205,86 @@ class Supervisor:
         return 'accepted'
 
     # ---------------------------------------------------------------------- discretisation
-    def _discretisation(self, h: float) -> _Discretisation:
-        disc = self._cache.get(h)
-        if disc is not None:
-            self._cache.move_to_end(h)
-            return disc
-        nz, m = self._nz, self.n_e
-        k_mat = self.controller.matrix(self.logic.g_hat, m)
-        f_aug = np.zeros((self._dim, self._dim))
-        f_aug[:nz, :nz] = self._f_mat + self._b_u @ k_mat
-        f_aug[:nz, self._ie] = self._b_e
-        f_aug[self._iu, :nz] = k_mat
-        half = expm(f_aug * (0.5 * h))
-        full = half @ half
-        disc = _Discretisation(full, self._phi_rows(half, full, self._ie), *self._weights(h))
-        self._cache[h] = disc
-        if len(self._cache) > CACHE_SIZE:
-            self._cache.popitem(last=False)
-        return disc
+    def _transition(self, h: float) -> _RowTransition:
+        """
+        Exact transition of the row system over ``h`` (cached per step length).
 
-    def _phi_rows(self, half: FloatArray, full: FloatArray, e_cols: slice) -> FloatArray:
-        nz = self._nz
-        c = np.zeros((self.n_e + 2, half.shape[0]))
-        c[:, :nz] = self._c_phi
-        c[:self.n_e, e_cols] = -np.eye(self.n_e)
-        return np.vstack([c, c @ half, c @ full])
-
-    def _weights(self, h: float) -> tuple[FloatArray, float]:
+        Row convention ``x' = x M`` with ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``:
+        ``w' = w A + eps f`` (a row of ``Ĝ^+ Z_1``, eq. 25, with ``eps`` the held row of
+        ``Ĝ^+ e``), ``z_2' = z_2 (A + k c) + w k c`` (eqs. 26-27), ``u_0' = (w + z_2) k``
+        (eqs. 27, 11). Rows of ``Z_1`` with their ``e_i`` use the first three columns. The
+        saturated system is ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c`` (Sec. 6).
+        """
+        tr = self._cache.get(h)
+        if tr is not None:
+            return tr
+        a, f, k = self.estimator.a, self.estimator.f, self.controller.k
+        kc = np.outer(k, C)
+        mat = np.zeros((6, 6))
+        mat[0:2, 0:2] = a
+        mat[2, 0:2] = f
+        mat[0:2, 3:5] = kc
+        mat[3:5, 3:5] = a + kc
+        mat[0:2, 5] = k
+        mat[3:5, 5] = k
+        half = expm(mat * (0.5 * h))
+        sat = np.zeros((3, 3))
+        sat[0:2, 0:2] = a
+        sat[2, 0:2] = C
+        sat_half = expm(sat * (0.5 * h))
         lam0 = self.config.convergence_rate
         decay = math.exp(-2.0 * lam0 * h)
-        w = np.array([decay, 4.0 * math.exp(-lam0 * h), 1.0]) * (h / 6.0)
-        return w, decay
-
-    def _sat_discretisation(self, h: float) -> _SatDiscretisation:
-        disc = self._sat_cache.get(h)
-        if disc is not None:
-            return disc
-        nz, m = self._nz, self.n_e
-        dim = nz + m + 2
-        f_aug = np.zeros((dim, dim))
-        f_aug[:nz, :nz] = self._f_mat
-        f_aug[:nz, nz:nz + m] = self._b_e
-        f_aug[:nz, nz + m:] = self._b_u
-        half = expm(f_aug * (0.5 * h))
-        full = half @ half
-        disc = _SatDiscretisation(full, self._phi_rows(half, full, slice(nz, nz + m)),
-                                  *self._weights(h))
-        self._sat_cache[h] = disc
-        if len(self._sat_cache) > CACHE_SIZE:
-            self._sat_cache.popitem(last=False)
-        return disc
+        weights = np.array([decay, 4.0 * math.exp(-lam0 * h), 1.0]) * (h / 6.0)
+        tr = _RowTransition(np.hstack([half, half @ half]),
+                            np.hstack([sat_half, sat_half @ sat_half]), weights, decay)
+        self._cache[h] = tr
+        if len(self._cache) > CACHE_SIZE:
+            self._cache.popitem(last=False)
+        return tr
 
     # ------------------------------------------------------------------------------ step
     def _integrate(self, h: float) -> bool:
         """Advance E, C, the integrator and M by ``h`` with ``e`` held; return saturation."""
-        disc = self._discretisation(h)
-        xi = self._xi
-        new = disc.phi @ xi
-        phis = (disc.phi3 @ xi).reshape(3, -1)
-        vmax = self.config.max_speed
-        iu = self._iu
+        tr = self._transition(h)
+        m = self.n_e
+        z1, z2, e, u0 = self._z1, self._z2, self._e, self._u0
+        rows = self._rows
+        rows[:m, 0:2] = z1
+        rows[:m, 2] = e
+        rows[m:, 0:2] = self._g_pinv @ z1
+        rows[m:, 2] = self._g_pinv @ e
+        rows[m:, 3:5] = z2
+        rows[m:, 5] = u0
+        y = rows @ tr.both
+        # Monitor vectors phi = [Z_1 b - e; Z_2 b] at 0, h/2 and h (eq. 28).
+        phis = np.empty((3, m + 2))
+        phis[0, :m] = z1[:, 0] - e
+        phis[0, m:] = z2[:, 0]
+        phis[1, :m] = y[:m, 0] - e
+        phis[1, m:] = y[m:, 3]
+        phis[2, :m] = y[:m, 6] - e
+        phis[2, m:] = y[m:, 9]
+        u_new = y[m:, 11]
+        z2_new = y[m:, 9:11]
         saturated = False
+        vmax = self.config.max_speed
         if vmax > 0.0:
-            speed = math.hypot(new[iu.start], new[iu.start + 1])
+            speed = math.hypot(u_new[0], u_new[1])
             if speed > vmax:
+                # Redo Z_2 with the rate the robot actually gets (Sec. 6).
                 saturated = True
-                u_old = xi[iu]
-                u_sat = new[iu] * (vmax / speed)
-                ubar = (u_sat - u_old) / h
-                sat = self._sat_discretisation(h)
-                nz = self._nz
-                state = np.concatenate([xi[:nz], xi[self._ie], ubar])
-                z_new = sat.phi @ state
-                phis = (sat.phi3 @ state).reshape(3, -1)
-                new = xi.copy()
-                new[:nz] = z_new[:nz]
-                new[iu] = u_sat
-                self._last_rate = ubar
-        if not saturated:
-            self._last_rate = (new[iu] - xi[iu]) / h
-        w = disc.weights
-        self.monitor.w = disc.decay * self.monitor.w + (phis.T * w) @ phis
-        self._xi = new
+                u_sat = u_new * (vmax / speed)
+                ubar = (u_sat - u0) / h
+                ys = np.column_stack([z2, ubar]) @ tr.sat_both
+                phis[1, m:] = ys[:, 0]
+                phis[2, m:] = ys[:, 3]
+                z2_new = ys[:, 3:5]
+                u_new = u_sat
+        self._last_rate = (u_new - u0) / h
+        self._z1 = y[:m, 6:8].copy()
+        self._z2 = np.array(z2_new)
+        self._u0 = np.array(u_new)
+        self.monitor.w = tr.decay * self.monitor.w + (phis.T * tr.weights) @ phis
         return saturated
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
@@ -334,35 +324,34 @@ class Supervisor:
         if h > 0.0:
             saturated = self._integrate(h)
             w12, w22, tr11 = self.monitor.blocks()
-            g_before = self.logic.g_hat
             event = self.logic.advance(h, w12, w22, tr11)
-            if event is not None and event.switched and g_before is not self.logic.g_hat:
-                self._cache.clear()
+            if event is not None and event.switched:
+                self._g_pinv = np.linalg.pinv(self.logic.g_hat)
         self._set_error()
         self._t_prev = t
         self._saturated = saturated
         self._status = OK
-        return Command(t, self._xi[self._iu].copy(), OK,
+        return Command(t, self._u0.copy(), OK,
                        switched=bool(event is not None and event.switched),
                        saturated=saturated)
 
     def _set_error(self) -> None:
         held = np.array([s.held for s in self.links])
-        self._xi[self._ie] = error_vector(held, self.desired)
+        self._e = error_vector(held, self.desired)
 
     # ------------------------------------------------------------------------- reporting
     def snapshot(self, t: float | None = None) -> SupervisorState:
         """Everything a person debugging a run wants to see, at time ``t`` (default: last)."""
         t = self._t_prev if t is None else t
-        z1, z2 = self.estimator.split(self._xi[:self._nz])
+        z1, z2 = self._z1, self._z2
         g_hat = self.logic.g_hat
         e_hat = (z1 + g_hat @ z2) @ B
         ages = tuple(float(t - s.last_time) if math.isfinite(s.last_time) else math.inf
                      for s in self.links)
         return SupervisorState(
             t=float(t), status=self._status, g_hat=g_hat.copy(),
-            velocity=self._xi[self._iu].copy(), rate=self._last_rate.copy(),
-            e=self._xi[self._ie].copy(), e_hat=e_hat,
+            velocity=self._u0.copy(), rate=self._last_rate.copy(),
+            e=self._e.copy(), e_hat=e_hat,
             monitor_signal=self.monitor.signal(g_hat), time_since_switch=self.logic.tau,
             switches=self.logic.switches, link_ages=ages,
             links=tuple(LinkStats(**vars(s)) for s in self.links), saturated=self._saturated)
