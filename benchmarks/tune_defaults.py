@@ -1,10 +1,11 @@
 """
 Measure candidate defaults of the design constants on the standard triangle.
 
-For each (lambda, lambda_0, tau_D, hysteresis) candidate: 5 cm Gaussian noise at 50 Hz, a
-full-circle heading prior, starts 8 m from the target at several headings and seeds. Prints
-median/worst convergence time to 5 cm, steady RMS and peak/initial ratio, plus an NLOS+dropout
-case. Usage: ``python benchmarks/tune_defaults.py [--quick]``.
+Each candidate (lambda, lambda_0, tau_D) runs the shipped scenario (config/default.yaml: 5 cm
+Gaussian noise at 50 Hz, a full-circle heading prior, a start 8 m from the target) for 60 s at
+eight (heading, seed) pairs, plus a 120 s run with 5 % NLOS outliers and 20 % dropouts. It prints
+the worst convergence time to 5 cm, the worst steady RMS, the worst peak/initial ratio and the
+NLOS steady RMS. Usage: ``python benchmarks/tune_defaults.py [--grid]``.
 """
 
 from __future__ import annotations
@@ -15,54 +16,51 @@ import itertools
 import math
 from pathlib import Path
 
-import numpy as np
-
 from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.simulate import simulate
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
+CASES = ((2.0, 1), (-2.5, 2), (0.0, 3), (4.0, 4), (1.0, 5), (3.0, 6), (5.0, 7), (-1.0, 8))
+CANDIDATES = ((1.0, 0.3, 1.0), (0.8, 0.3, 1.0), (0.6, 0.3, 1.0), (0.6, 0.2, 1.0),
+              (0.6, 0.15, 1.0), (0.6, 0.2, 0.5), (0.6, 0.2, 2.0), (0.5, 0.25, 1.0))
 
 
-def run(candidate: dict, headings: list[float], seeds: list[int], duration: float,
-        nlos: bool) -> dict:
+def evaluate(lam: float, lam0: float, dwell: float) -> dict[str, float]:
+    """Worst-case figures of one candidate over CASES, and its NLOS run."""
     sf = ScenarioFile.load(CONFIG)
-    sup = dc.replace(sf.supervisor, **candidate)
+    sup = dc.replace(sf.supervisor, estimator_margin=lam, convergence_rate=lam0,
+                     dwell_time=dwell, computation_time=min(0.1, dwell))
     conv, rms, ratio = [], [], []
-    for heading, seed in itertools.product(headings, seeds):
+    for heading, seed in CASES:
         scn = dc.replace(sf.scenario, agent0_heading=heading, seed=seed)
-        if nlos:
-            scn = dc.replace(scn, outlier_rate=0.05, dropout_rate=0.2)
-        m = simulate(scn, sup, duration).metrics
+        m = simulate(scn, sup, 60.0).metrics
         conv.append(m['convergence_time_s'] if m['converged'] else math.inf)
         rms.append(m['steady_rms_range_error_m'])
         ratio.append(m['peak_range_error_m'] / m['initial_range_error_m'])
-    return {'conv_median': float(np.median(conv)), 'conv_worst': float(np.max(conv)),
-            'rms_median': float(np.median(rms)), 'rms_worst': float(np.max(rms)),
-            'peak_ratio_worst': float(np.max(ratio))}
+    nlos = dc.replace(sf.scenario, outlier_rate=0.05, dropout_rate=0.2, seed=11)
+    m = simulate(nlos, sup, 120.0).metrics
+    return {'conv_worst': max(conv), 'conv_median': sorted(conv)[len(conv) // 2],
+            'rms_worst': max(rms), 'peak_ratio_worst': max(ratio),
+            'nlos_rms': m['steady_rms_range_error_m']}
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument('--quick', action='store_true')
+    parser.add_argument('--grid', action='store_true',
+                        help='a full grid instead of the listed candidates (slow)')
     args = parser.parse_args()
-    lambdas = [0.6, 0.8, 1.0]
-    lambda0s = [0.2, 0.3]
-    dwell = [0.5, 1.0, 2.0]
-    hyst = [0.0, 0.02]
-    headings = [0.0, 2.0, -2.5, 4.0]
-    seeds = [1, 2] if args.quick else [1, 2, 3]
-    print('lambda lambda0 tauD hyst | conv_med conv_worst rms_med rms_worst peak_ratio | '
-          'NLOS rms_worst')
-    for lam, lam0, td, h in itertools.product(lambdas, lambda0s, dwell, hyst):
-        if lam0 >= lam:
-            continue
-        cand = {'estimator_margin': lam, 'convergence_rate': lam0, 'dwell_time': td,
-                'computation_time': min(0.1, td), 'switch_hysteresis': h}
-        r = run(cand, headings, seeds, 60.0, False)
-        rn = run(cand, headings[:2], seeds[:1], 120.0, True)
-        print(f'{lam:5.2f} {lam0:5.2f} {td:4.1f} {h:4.2f} | {r["conv_median"]:6.2f} '
-              f'{r["conv_worst"]:6.2f} {r["rms_median"]:.4f} {r["rms_worst"]:.4f} '
-              f'{r["peak_ratio_worst"]:.2f} | {rn["rms_worst"]:.4f}', flush=True)
+    cands = CANDIDATES
+    if args.grid:
+        cands = tuple(c for c in itertools.product((0.5, 0.6, 0.8, 1.0), (0.15, 0.2, 0.3),
+                                                   (0.5, 1.0, 2.0)) if c[1] < c[0])
+    print('| lambda | lambda_0 | tau_D | conv. median (s) | conv. worst (s) | steady RMS worst '
+          '(m) | peak / initial worst | NLOS+dropout steady RMS (m) |')
+    print('| --- | --- | --- | --- | --- | --- | --- | --- |')
+    for lam, lam0, dwell in cands:
+        r = evaluate(lam, lam0, dwell)
+        print(f'| {lam} | {lam0} | {dwell} | {r["conv_median"]:.1f} | {r["conv_worst"]:.1f} | '
+              f'{r["rms_worst"]:.4f} | {r["peak_ratio_worst"]:.2f} | {r["nlos_rms"]:.4f} |',
+              flush=True)
 
 
 if __name__ == '__main__':

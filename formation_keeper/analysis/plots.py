@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -69,5 +69,40 @@ def plot_run(path: str | Path, t: FloatArray, agent0: FloatArray, neighbors: Flo
         fig.suptitle(title)
     out = Path(path)
     fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def plot_replay(path: str | Path, result: Any) -> Path:
+    """
+    Write a PNG of a replay: commands (replayed and recorded), the entries of G-hat with the
+    switching instants, and the monitoring signal on a log axis.
+    """
+    plt = _pyplot()
+    fig, axes = plt.subplots(3, 1, figsize=(11, 8), sharex=True, constrained_layout=True)
+    t = result.t
+    axes[0].plot(t, result.velocity[:, 0], label='vx replayed')
+    axes[0].plot(t, result.velocity[:, 1], label='vy replayed')
+    if result.recorded_velocity is not None:
+        axes[0].plot(t, result.recorded_velocity[:, 0], '--', label='vx recorded')
+        axes[0].plot(t, result.recorded_velocity[:, 1], '--', label='vy recorded')
+    axes[0].set_ylabel('command [m/s]')
+    axes[0].legend(fontsize=8, ncol=4)
+    for j in range(result.g_hat.shape[1]):
+        axes[1].step(t, result.g_hat[:, j], where='post', lw=1.0, label=f'G-hat[{j}]')
+    for k, ts in enumerate(result.switch_times):
+        for ax in axes[1:]:
+            ax.axvline(ts, color='red', alpha=0.25, lw=0.7,
+                       label='switch' if k == 0 and ax is axes[1] else None)
+    axes[1].set_ylabel('G-hat entries')
+    axes[1].legend(fontsize=8, ncol=5)
+    axes[2].semilogy(t, np.maximum(result.monitor_signal, 1e-12), lw=1.0)
+    axes[2].set_ylabel('monitoring signal mu(G-hat)')
+    axes[2].set_xlabel('t [s]')
+    for ax in axes:
+        ax.grid(alpha=0.3)
+    fig.suptitle(f'replay ({result.source})')
+    out = Path(path)
+    fig.savefig(out, dpi=100)
     plt.close(fig)
     return out

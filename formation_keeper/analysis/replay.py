@@ -1,0 +1,254 @@
+"""
+Offline replay of a recorded run through the core supervisor.
+
+The supervisor node publishes, at every control tick, what it saw and what it did on
+``~/inputs`` (``std_msgs/Float64MultiArray``, layout below) and its parameters once on
+``~/config`` (``std_msgs/String``, YAML, transient local). Replaying the input log with the
+recorded parameters re-runs the very same arithmetic in the same order, so the replayed commands
+must equal the recorded ones to the last bit: a determinism check that makes a field run
+debuggable. With other parameters (``--params``) the replay shows what they would have
+commanded. A bag without an input log (a field bag of range drivers only) is replayed from its
+``range/<name>`` topics with receive times as sample times and ticks at ``control_rate``.
+
+Input-log layout (flat float64)::
+
+    [t_tick, vx, vy, status_code, count, link_0, t_0, y_0, ..., link_{count-1}, t, y]
+
+where the samples are those offered to the supervisor since the previous tick, in order.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+import json
+import math
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+from numpy.typing import NDArray
+import yaml
+
+from formation_keeper.core.config import (
+    load_params_file, SUPERVISOR_PARAMETERS, SupervisorConfig,
+)
+from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.core.supervisor import Supervisor
+
+FloatArray = NDArray[np.float64]
+
+STATUS_CODES = {'waiting': 0, 'ok': 1, 'stale': 2, 'time_reset': 3}
+STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
+HEADER = 5
+# Replayed and recorded commands agree if they differ by at most this (m/s); the same code on
+# the same inputs gives identical floats, so anything above it means a real difference.
+REPRODUCTION_TOLERANCE = 1e-9
+_SUPERVISOR_KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
+
+
+def encode_inputs(t: float, velocity: Sequence[float], status: str,
+                  samples: Sequence[tuple[int, float, float]]) -> list[float]:
+    """Flatten one tick of the input log (see the module docstring)."""
+    out = [float(t), float(velocity[0]), float(velocity[1]),
+           float(STATUS_CODES.get(status, -1)), float(len(samples))]
+    for link, ts, y in samples:
+        out.extend((float(link), float(ts), float(y)))
+    return out
+
+
+@dataclass(frozen=True)
+class Tick:
+    """One decoded tick of the input log."""
+
+    t: float
+    velocity: tuple[float, float]
+    status: str
+    samples: tuple[tuple[int, float, float], ...]
+
+
+def decode_inputs(data: Sequence[float]) -> Tick:
+    """Inverse of :func:`encode_inputs`; raises FormationKeeperError on a malformed record."""
+    if len(data) < HEADER:
+        raise FormationKeeperError(f'input-log record too short ({len(data)} values)')
+    count = int(data[4])
+    if count < 0 or len(data) != HEADER + 3 * count:
+        raise FormationKeeperError(f'input-log record of {len(data)} values does not hold '
+                                   f'{count} samples')
+    samples = tuple((int(data[HEADER + 3 * i]), float(data[HEADER + 3 * i + 1]),
+                     float(data[HEADER + 3 * i + 2])) for i in range(count))
+    return Tick(float(data[0]), (float(data[1]), float(data[2])),
+                STATUS_NAMES.get(int(data[3]), 'unknown'), samples)
+
+
+@dataclass
+class ReplayResult:
+    """Replayed signals over time and the comparison with the recording."""
+
+    t: FloatArray
+    velocity: FloatArray
+    recorded_velocity: FloatArray | None
+    status: list[str]
+    g_hat: FloatArray
+    monitor_signal: FloatArray
+    e: FloatArray
+    e_hat: FloatArray
+    switch_times: list[float]
+    verdicts: list[tuple[int, float, float, str]]
+    source: str
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def _topic(topics: Iterable[str], suffix: str) -> str | None:
+    found = sorted(t for t in topics if t == suffix or t.endswith('/' + suffix.lstrip('/')))
+    return found[0] if found else None
+
+
+def recorded_config(reader: Any) -> dict[str, Any] | None:
+    """The supervisor parameters recorded on ``.../supervisor/config``, if any."""
+    from formation_keeper.bag.reader import deserialize
+    topic = _topic(reader.topics, 'supervisor/config')
+    if topic is None:
+        return None
+    for msg in reader.messages([topic]):
+        text = deserialize(msg.data, msg.type).data
+        doc = yaml.safe_load(text)
+        if isinstance(doc, dict):
+            return doc
+    return None
+
+
+def supervisor_params(reader: Any, params_file: str | Path | None) -> tuple[dict[str, Any], str]:
+    """Parameters for the replay: ``params_file``'s supervisor section, else the recorded ones."""
+    if params_file is not None:
+        sections = load_params_file(params_file)
+        if 'supervisor' not in sections:
+            raise FormationKeeperError(f'{params_file}: no "supervisor" section')
+        return sections['supervisor'], str(params_file)
+    params = recorded_config(reader)
+    if params is None:
+        raise FormationKeeperError(
+            f'bag {reader.path} holds no recorded supervisor parameters (topic '
+            '.../supervisor/config); pass --params FILE with a supervisor section')
+    return params, 'recorded'
+
+
+def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
+    from formation_keeper.bag.reader import deserialize
+    ticks = []
+    for msg in reader.messages([topic]):
+        ticks.append(decode_inputs(list(deserialize(msg.data, msg.type).data)))
+    return ticks
+
+
+def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
+    from formation_keeper.bag.reader import deserialize
+    topics = {}
+    for i, name in enumerate(cfg.neighbor_names):
+        topic = _topic(reader.topics, f'range/{name}')
+        if topic is not None:
+            topics[topic] = i
+    if not topics:
+        raise FormationKeeperError(
+            f'bag {reader.path} has no range topics (range/<name> for '
+            f'{", ".join(cfg.neighbor_names)}) and no supervisor input log: nothing to replay')
+    samples = []
+    for msg in reader.messages(list(topics)):
+        samples.append((topics[msg.topic], msg.log_time_ns * 1e-9,
+                        float(deserialize(msg.data, msg.type).range)))
+    if not samples:
+        raise FormationKeeperError(f'bag {reader.path}: the range topics hold no messages')
+    dt = 1.0 / cfg.control_rate
+    t0 = samples[0][1]
+    ticks: list[Tick] = []
+    j = 0
+    t = t0
+    end = samples[-1][1]
+    while t <= end + dt:
+        batch = []
+        while j < len(samples) and samples[j][1] <= t:
+            batch.append(samples[j])
+            j += 1
+        ticks.append(Tick(t, (math.nan, math.nan), 'unknown', tuple(batch)))
+        t += dt
+    return ticks
+
+
+def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResult:
+    """Re-run the core supervisor on a bag's recorded inputs (see the module docstring)."""
+    from formation_keeper.bag.reader import BagReader
+    reader = BagReader(bag)
+    params, params_source = supervisor_params(reader, params_file)
+    cfg = SupervisorConfig.from_params(
+        {k: v for k, v in params.items() if k in _SUPERVISOR_KEYS})
+    log_topic = _topic(reader.topics, 'supervisor/inputs')
+    if log_topic is not None and reader.topics[log_topic].message_count > 0:
+        ticks = _ticks_from_input_log(reader, log_topic)
+        source = 'input_log'
+    else:
+        ticks = _ticks_from_ranges(reader, cfg)
+        source = 'range_topics'
+    sup = Supervisor(cfg)
+    n_ticks = len(ticks)
+    vel = np.zeros((n_ticks, 2))
+    rec = np.array([tk.velocity for tk in ticks], dtype=float)
+    g_hat = np.zeros((n_ticks, sup.n_e * 2))
+    mon = np.zeros(n_ticks)
+    e = np.zeros((n_ticks, sup.n_e))
+    e_hat = np.zeros((n_ticks, sup.n_e))
+    status: list[str] = []
+    switches: list[float] = []
+    verdicts: list[tuple[int, float, float, str]] = []
+    for i, tk in enumerate(ticks):
+        for link, ts, y in tk.samples:
+            if 0 <= link < cfg.n:
+                verdicts.append((link, ts, y, sup.add_range(link, ts, y)))
+        cmd = sup.update(tk.t)
+        snap = sup.snapshot()
+        vel[i] = cmd.velocity
+        g_hat[i] = snap.g_hat.ravel()
+        mon[i] = snap.monitor_signal
+        e[i] = snap.e
+        e_hat[i] = snap.e_hat
+        status.append(cmd.status)
+        if cmd.switched:
+            switches.append(tk.t)
+    t = np.array([tk.t for tk in ticks])
+    recorded = rec if source == 'input_log' else None
+    summary: dict[str, Any] = {'bag': str(bag), 'source': source, 'parameters': params_source,
+                               'ticks': n_ticks, 'switches': len(switches),
+                               'samples': len(verdicts),
+                               'gated': sum(1 for v in verdicts if v[3] == 'gated'),
+                               'invalid': sum(1 for v in verdicts if v[3] == 'invalid')}
+    if recorded is not None and n_ticks:
+        diff = float(np.max(np.abs(vel - recorded)))
+        summary['max_command_difference_mps'] = diff
+        summary['reproduced'] = bool(diff <= REPRODUCTION_TOLERANCE)
+    return ReplayResult(t, vel, recorded, status, g_hat, mon, e, e_hat, switches, verdicts,
+                        source, summary)
+
+
+def write_replay(result: ReplayResult, out: str | Path) -> list[Path]:
+    """Write ``replay.json``, ``replay.csv`` (internal signals) and ``replay.png``."""
+    from formation_keeper.analysis.plots import plot_replay
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    cols: dict[str, FloatArray] = {'t': result.t, 'vx': result.velocity[:, 0],
+                                   'vy': result.velocity[:, 1]}
+    if result.recorded_velocity is not None:
+        cols['recorded_vx'] = result.recorded_velocity[:, 0]
+        cols['recorded_vy'] = result.recorded_velocity[:, 1]
+    cols['status'] = np.array([STATUS_CODES.get(s, -1) for s in result.status], dtype=float)
+    for j in range(result.g_hat.shape[1]):
+        cols[f'ghat_{j}'] = result.g_hat[:, j]
+    cols['monitor_signal'] = result.monitor_signal
+    for j in range(result.e.shape[1]):
+        cols[f'e_{j}'] = result.e[:, j]
+        cols[f'e_hat_{j}'] = result.e_hat[:, j]
+    names = list(cols)
+    data = np.column_stack([cols[k] for k in names]) if len(result.t) else np.zeros((0, 1))
+    csv = out / 'replay.csv'
+    np.savetxt(csv, data, delimiter=',', header=','.join(names), comments='', fmt='%.12g')
+    js = out / 'replay.json'
+    js.write_text(json.dumps(result.summary, indent=2) + '\n')
+    png = plot_replay(out / 'replay.png', result)
+    return [js, csv, png]
