@@ -113,6 +113,72 @@ def parameter_table(specs: Sequence[Any]) -> str:
     return '\n'.join(lines)
 
 
+def cmd_launch(args: argparse.Namespace) -> int:
+    """Start neighbor_sim, supervisor and recorder as ROS 2 processes (see launcher.py)."""
+    from formation_keeper.launcher import run_launch
+    if args.duration is not None and not args.duration > 0:
+        raise FormationKeeperError(f'--duration must be positive, got {args.duration}')
+    return run_launch(args.config, duration=args.duration, bag_dir=args.bag,
+                      record=not args.no_record, time_scale=args.time_scale,
+                      domain_id=args.domain_id)
+
+
+def cmd_salvage(args: argparse.Namespace) -> int:
+    """Make a bag left by a killed recorder valid again."""
+    from formation_keeper.bag.salvage import salvage
+    report = salvage(args.bag)
+    print(report.summary())
+    if report.tail_cut:
+        print('the last record was cut by the crash; every complete message was kept')
+    return 0
+
+
+def cmd_play(args: argparse.Namespace) -> int:
+    """Republish a bag with its recorded timing and QoS."""
+    import os
+    os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    from formation_keeper.bag.play import play
+    report = play(args.bag, rate=args.rate, clock=args.clock, topics=args.topics or None,
+                  loop=args.loop, wait_for_subscribers=args.wait)
+    print(f'published {report.messages_published} messages in {report.wall_time:.1f} s '
+          f'({report.loops} loop(s)){" - interrupted" if report.interrupted else ""}')
+    return 0
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    """Re-run the core supervisor offline on a bag's recorded inputs."""
+    from formation_keeper.analysis.replay import replay, write_replay
+    result = replay(args.bag, args.params)
+    files = write_replay(result, args.out)
+    summary = result.summary
+    line = (f'replayed {summary["ticks"]} ticks from the {summary["source"]} with '
+            f'{summary["parameters"]} parameters: {summary["switches"]} switches, '
+            f'{summary["gated"]} gated samples')
+    if 'reproduced' in summary:
+        verdict = 'reproduced' if summary['reproduced'] else 'NOT reproduced'
+        line += (f'; recorded commands {verdict}'
+                 f' (max difference {summary["max_command_difference_mps"]:.3g} m/s)')
+    print(line)
+    print('wrote ' + ', '.join(str(f) for f in files))
+    if args.params is None and summary.get('reproduced') is False:
+        return 1
+    return 0
+
+
+def cmd_analyze(args: argparse.Namespace) -> int:
+    """Metrics and plots of a recorded run."""
+    from formation_keeper.analysis.report import analyze
+    metrics = analyze(args.bag, args.out, args.params, args.threshold)
+    conv = metrics['convergence_time_s']
+    print(f'from {metrics["metrics_source"]}: converged {metrics["converged"]}'
+          + (f' in {conv:.2f} s' if conv is not None else '')
+          + f'; final {metrics["final_range_error_m"]:.4f} m; steady RMS '
+          f'{metrics["steady_rms_range_error_m"]:.4f} m; switches {metrics["switches"]}; '
+          f'gated {metrics["gated_samples"]}')
+    print(f'wrote {Path(args.out) / "metrics.json"}, {Path(args.out) / "analysis.png"}')
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser of every sub-command."""
     parser = argparse.ArgumentParser(
@@ -137,6 +203,49 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
     p.add_argument('node', choices=('supervisor', 'neighbor_sim'))
     p.set_defaults(func=cmd_params)
+
+    p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')
+    p.add_argument('config', nargs='?', default=None,
+                   help='scenario parameters file (default: the installed config/default.yaml)')
+    p.add_argument('--duration', type=float, default=None,
+                   help='stop after this many seconds (default: run until Ctrl-C)')
+    p.add_argument('--bag', default=None, help='bag directory to record (default: a new '
+                   'timestamped directory under ./bags)')
+    p.add_argument('--no-record', action='store_true', help='do not start the recorder')
+    p.add_argument('--time-scale', type=float, default=1.0,
+                   help='simulated seconds per wall second (publishes /clock if != 1)')
+    p.add_argument('--domain-id', type=int, default=None,
+                   help='ROS_DOMAIN_ID for the nodes (default: a private one)')
+    p.set_defaults(func=cmd_launch)
+
+    p = sub.add_parser('salvage', help='repair a bag left by a killed recorder')
+    p.add_argument('bag', help='bag directory or .mcap file')
+    p.set_defaults(func=cmd_salvage)
+
+    p = sub.add_parser('play', help='republish a bag (like ros2 bag play)')
+    p.add_argument('bag', help='bag directory or .mcap file')
+    p.add_argument('--rate', type=float, default=1.0, help='speed factor (1.0)')
+    p.add_argument('--clock', action='store_true', help='also publish /clock')
+    p.add_argument('--topics', nargs='+', default=None, help='only these topics')
+    p.add_argument('--loop', action='store_true', help='start again at the end')
+    p.add_argument('--wait', type=float, default=1.0,
+                   help='seconds to wait for subscribers before starting (1.0)')
+    p.set_defaults(func=cmd_play)
+
+    p = sub.add_parser('replay', help='re-run the supervisor offline on a bag')
+    p.add_argument('bag', help='bag directory or .mcap file')
+    p.add_argument('--params', default=None,
+                   help='parameters file with a supervisor section (default: the recorded ones)')
+    p.add_argument('--out', required=True, help='output directory')
+    p.set_defaults(func=cmd_replay)
+
+    p = sub.add_parser('analyze', help='metrics.json and plots of a bag')
+    p.add_argument('bag', help='bag directory or .mcap file')
+    p.add_argument('--out', required=True, help='output directory')
+    p.add_argument('--params', default=None,
+                   help='parameters file with a supervisor section (default: the recorded ones)')
+    p.add_argument('--threshold', type=float, default=0.05, help='convergence threshold, m')
+    p.set_defaults(func=cmd_analyze)
 
     for register in _EXTRA_COMMANDS:
         register(sub)

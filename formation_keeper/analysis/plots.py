@@ -106,3 +106,71 @@ def plot_replay(path: str | Path, result: Any) -> Path:
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_analysis(path: str | Path, t: FloatArray, err: FloatArray, agent0: FloatArray | None,
+                  neighbors: FloatArray | None, replayed: Any, residuals: Any,
+                  threshold: float, names: Sequence[str], source: str) -> Path:
+    """
+    Write the analysis PNG of a bag: trajectories, range error (log) with switching instants,
+    command speed, and per-link range residuals with the gated outliers marked.
+    """
+    plt = _pyplot()
+    fig = plt.figure(figsize=(14, 9), constrained_layout=True)
+    grid = fig.add_gridspec(3, 2, width_ratios=[1.0, 1.4])
+    ax_traj = fig.add_subplot(grid[:, 0])
+    ax_err = fig.add_subplot(grid[0, 1])
+    ax_speed = fig.add_subplot(grid[1, 1])
+    ax_res = fig.add_subplot(grid[2, 1])
+    t0 = float(t[0])
+    if agent0 is not None and neighbors is not None:
+        for i, name in enumerate(names):
+            ax_traj.plot(neighbors[:, i, 0], neighbors[:, i, 1], lw=1.0, label=name)
+            ax_traj.plot(*neighbors[-1, i], 'o', color=ax_traj.lines[-1].get_color())
+        ax_traj.plot(agent0[:, 0], agent0[:, 1], lw=1.8, color='black', label='agent 0')
+        ax_traj.plot(*agent0[0], 's', color='black')
+        ax_traj.set_aspect('equal', adjustable='datalim')
+        ax_traj.legend(fontsize=8)
+    else:
+        ax_traj.text(0.5, 0.5, 'no truth poses in this bag', ha='center',
+                     transform=ax_traj.transAxes)
+    ax_traj.set_title('trajectories (truth, world frame)')
+    ax_traj.set_xlabel('x [m]')
+    ax_traj.set_ylabel('y [m]')
+    ax_traj.grid(alpha=0.3)
+    ax_err.semilogy(t - t0, np.maximum(err, 1e-12), lw=1.1, label=f'range error ({source})')
+    ax_err.axhline(threshold, color='green', ls='--', lw=0.9, label=f'{threshold} m')
+    if replayed is not None:
+        r0 = float(replayed.t[0]) if len(replayed.t) else 0.0
+        for k, ts in enumerate(replayed.switch_times):
+            ax_err.axvline(ts - r0, color='red', alpha=0.25, lw=0.7,
+                           label='switch' if k == 0 else None)
+        speed = np.hypot(replayed.velocity[:, 0], replayed.velocity[:, 1])
+        ax_speed.plot(replayed.t - r0, speed, lw=1.0)
+    ax_err.set_ylabel('range-error norm [m]')
+    ax_err.legend(fontsize=8, loc='upper right')
+    ax_err.grid(alpha=0.3, which='both')
+    ax_speed.set_ylabel('command speed [m/s]')
+    ax_speed.grid(alpha=0.3)
+    if residuals:
+        res = np.array([(lk, ts, r, g) for lk, ts, r, g in residuals], dtype=float)
+        r0 = float(replayed.t[0])
+        for i, name in enumerate(names):
+            sel = res[:, 0] == i
+            ok = sel & (res[:, 3] == 0)
+            bad = sel & (res[:, 3] == 1)
+            ax_res.plot(res[ok, 1] - r0, res[ok, 2], '.', ms=1.5, label=f'{name}')
+            if np.any(bad):
+                ax_res.plot(res[bad, 1] - r0, res[bad, 2], 'x', ms=4,
+                            color=ax_res.lines[-1].get_color(), label=f'{name} gated')
+        ax_res.legend(fontsize=7, ncol=3)
+    else:
+        ax_res.text(0.5, 0.5, 'residuals need truth poses and the supervisor input log',
+                    ha='center', transform=ax_res.transAxes)
+    ax_res.set_ylabel('measured - true range [m]')
+    ax_res.set_xlabel('t [s]')
+    ax_res.grid(alpha=0.3)
+    out = Path(path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -30,7 +30,9 @@ from numpy.typing import NDArray
 import yaml
 
 from formation_keeper.core.config import (
-    load_params_file, SUPERVISOR_PARAMETERS, SupervisorConfig,
+    load_params_file,
+    SUPERVISOR_PARAMETERS,
+    SupervisorConfig,
 )
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.supervisor import Supervisor
