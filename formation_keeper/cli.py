@@ -154,6 +154,9 @@ def cmd_replay(args: argparse.Namespace) -> int:
     line = (f'replayed {summary["ticks"]} ticks from the {summary["source"]} with '
             f'{summary["parameters"]} parameters: {summary["switches"]} switches, '
             f'{summary["gated"]} gated samples')
+    if summary.get('reproducible') is False and 'first_tick' in summary:
+        line += (f'; the log starts at tick {summary["first_tick"]}, not 0 (the recorder joined '
+                 'late): commands cannot be compared')
     if 'reproduced' in summary:
         verdict = 'reproduced' if summary['reproduced'] else 'NOT reproduced'
         line += (f'; recorded commands {verdict}'

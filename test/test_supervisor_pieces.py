@@ -197,3 +197,17 @@ def test_saturation_drives_the_estimator_with_the_applied_rate() -> None:
                 expected[row] = x[:2]
             np.testing.assert_allclose(sup.estimator_state[1], expected, atol=1e-10)
     assert saturated > 10
+
+
+def test_jittered_steps_use_an_exact_taylor_correction() -> None:
+    """Timer jitter: T(h) from the nominal step plus a Taylor term equals expm to 1e-13."""
+    cfg = SupervisorConfig.from_params(TRIANGLE)
+    sup = Supervisor(cfg)
+    mat, sat = sup._row_matrices()
+    for h in (0.0201, 0.0193, 0.021, 0.02):
+        tr = sup._transition(h)
+        np.testing.assert_allclose(tr.both[:, 6:], expm(mat * h), atol=1e-13)
+        np.testing.assert_allclose(tr.both[:, :6], expm(mat * h / 2), atol=1e-13)
+        np.testing.assert_allclose(tr.sat_both[:, 3:], expm(sat * h), atol=1e-13)
+    far = sup._transition(0.5)
+    np.testing.assert_allclose(far.both[:, 6:], expm(mat * 0.5), atol=1e-12)

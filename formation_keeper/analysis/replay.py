@@ -12,9 +12,11 @@ commanded. A bag without an input log (a field bag of range drivers only) is rep
 
 Input-log layout (flat float64)::
 
-    [t_tick, vx, vy, status_code, count, link_0, t_0, y_0, ..., link_{count-1}, t, y]
+    [t_tick, tick, vx, vy, status_code, count, link_0, t_0, y_0, ..., link_{count-1}, t, y]
 
-where the samples are those offered to the supervisor since the previous tick, in order.
+where ``tick`` counts the supervisor's ticks from 0 and the samples are those offered to it
+since the previous tick, in order. A log that does not start at tick 0 (the recorder joined
+late) cannot reproduce the commands: the replay says so instead of comparing.
 """
 
 from __future__ import annotations
@@ -41,17 +43,17 @@ FloatArray = NDArray[np.float64]
 
 STATUS_CODES = {'waiting': 0, 'ok': 1, 'stale': 2, 'time_reset': 3}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
-HEADER = 5
+HEADER = 6
 # Replayed and recorded commands agree if they differ by at most this (m/s); the same code on
 # the same inputs gives identical floats, so anything above it means a real difference.
 REPRODUCTION_TOLERANCE = 1e-9
 _SUPERVISOR_KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
 
 
-def encode_inputs(t: float, velocity: Sequence[float], status: str,
+def encode_inputs(t: float, tick: int, velocity: Sequence[float], status: str,
                   samples: Sequence[tuple[int, float, float]]) -> list[float]:
     """Flatten one tick of the input log (see the module docstring)."""
-    out = [float(t), float(velocity[0]), float(velocity[1]),
+    out = [float(t), float(tick), float(velocity[0]), float(velocity[1]),
            float(STATUS_CODES.get(status, -1)), float(len(samples))]
     for link, ts, y in samples:
         out.extend((float(link), float(ts), float(y)))
@@ -63,6 +65,7 @@ class Tick:
     """One decoded tick of the input log."""
 
     t: float
+    tick: int
     velocity: tuple[float, float]
     status: str
     samples: tuple[tuple[int, float, float], ...]
@@ -72,14 +75,14 @@ def decode_inputs(data: Sequence[float]) -> Tick:
     """Inverse of :func:`encode_inputs`; raises FormationKeeperError on a malformed record."""
     if len(data) < HEADER:
         raise FormationKeeperError(f'input-log record too short ({len(data)} values)')
-    count = int(data[4])
+    count = int(data[5])
     if count < 0 or len(data) != HEADER + 3 * count:
         raise FormationKeeperError(f'input-log record of {len(data)} values does not hold '
                                    f'{count} samples')
     samples = tuple((int(data[HEADER + 3 * i]), float(data[HEADER + 3 * i + 1]),
                      float(data[HEADER + 3 * i + 2])) for i in range(count))
-    return Tick(float(data[0]), (float(data[1]), float(data[2])),
-                STATUS_NAMES.get(int(data[3]), 'unknown'), samples)
+    return Tick(float(data[0]), int(data[1]), (float(data[2]), float(data[3])),
+                STATUS_NAMES.get(int(data[4]), 'unknown'), samples)
 
 
 @dataclass
@@ -170,7 +173,7 @@ def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
         while j < len(samples) and samples[j][1] <= t:
             batch.append(samples[j])
             j += 1
-        ticks.append(Tick(t, (math.nan, math.nan), 'unknown', tuple(batch)))
+        ticks.append(Tick(t, len(ticks), (math.nan, math.nan), 'unknown', tuple(batch)))
         t += dt
     return ticks
 
@@ -221,7 +224,14 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
                                'samples': len(verdicts),
                                'gated': sum(1 for v in verdicts if v[3] == 'gated'),
                                'invalid': sum(1 for v in verdicts if v[3] == 'invalid')}
-    if recorded is not None and n_ticks:
+    if recorded is not None and n_ticks and ticks[0].tick != 0:
+        summary['reproducible'] = False
+        summary['first_tick'] = ticks[0].tick
+        recorded = None
+    elif recorded is not None and n_ticks:
+        gaps = int(np.sum(np.diff([tk.tick for tk in ticks]) != 1))
+        summary['reproducible'] = gaps == 0
+        summary['missing_tick_gaps'] = gaps
         diff = float(np.max(np.abs(vel - recorded)))
         summary['max_command_difference_mps'] = diff
         summary['reproduced'] = bool(diff <= REPRODUCTION_TOLERANCE)

@@ -3,7 +3,8 @@
 
 Metrics have the keys of ``metrics.json`` from ``simulate``. They come from the truth poses
 (``truth/agent0`` and ``truth/<name>``, as ``neighbor_sim`` publishes them) when the bag has
-them, otherwise from the measured ranges; ``metrics_source`` says which. When the bag holds the
+them, otherwise from the measured ranges; ``metrics_source`` says which. With an input log,
+only the time the supervisor was running counts. When the bag holds the
 supervisor's input log, the run is also replayed to recover the switching instants, the estimate
 and the gate's verdict on every sample.
 """
@@ -83,6 +84,12 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
             raise FormationKeeperError(f'bag {bag}: too few truth poses to analyse')
         neighbors = np.stack([_interp(t, *_poses(reader, str(truth_topics[n])))
                               for n in names], axis=1)
+        if replayed is not None and len(replayed.t):
+            # Only while the supervisor ran: the launcher stops it first, and the truth after
+            # that (agent 0 halted, the formation moving on) is not the controller's doing.
+            keep = (t >= replayed.t[0]) & (t <= replayed.t[-1])
+            if np.count_nonzero(keep) >= 2:
+                t, agent0, neighbors = t[keep], agent0[keep], neighbors[keep]
         err = np.sqrt(np.sum((np.linalg.norm(neighbors - agent0[:, None, :], axis=2)
                               - desired[None, :])**2, axis=1))
         source = 'truth'

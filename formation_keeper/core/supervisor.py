@@ -43,6 +43,21 @@ FloatArray = NDArray[np.float64]
 POLE_FACTOR = 1.5
 # Discretisations kept per estimate (distinct step lengths, e.g. timer jitter).
 CACHE_SIZE = 32
+# Steps within this of the nominal period (in units of 1 / ||M||) use a Taylor correction of
+# the nominal transition instead of a new matrix exponential (see Supervisor._transition).
+TAYLOR_RADIUS = 0.1
+TAYLOR_TERMS = 12
+
+
+def _expm_taylor(mat: FloatArray, t: float) -> FloatArray:
+    """``exp(mat t)`` by its Taylor series; for ``||mat t|| <= TAYLOR_RADIUS`` only."""
+    term = np.eye(mat.shape[0])
+    out = term.copy()
+    scaled = mat * t
+    for i in range(1, TAYLOR_TERMS):
+        term = term @ scaled / i
+        out += term
+    return out
 
 # Status values of a command.
 WAITING = 'waiting'      # not every link has delivered a valid range yet
@@ -126,6 +141,10 @@ class Supervisor:
         self.logic = DwellTimeSwitching(self.pset, config.dwell_time, config.computation_time,
                                         config.switch_hysteresis)
         self._cache: OrderedDict[float, _RowTransition] = OrderedDict()
+        self._mats = self._row_matrices()
+        self._mat_norm = max(float(np.linalg.norm(m, 2)) for m in self._mats)
+        self._h0 = 1.0 / config.control_rate
+        self._nominal: _RowTransition | None = None
         self.gates = [RangeGate(config.gate_floor, config.gate_sigmas, config.gate_rate,
                                 config.gate_reset_count, config.gate_enabled)
                       for _ in range(self.n)]
@@ -205,19 +224,16 @@ class Supervisor:
         return 'accepted'
 
     # ---------------------------------------------------------------------- discretisation
-    def _transition(self, h: float) -> _RowTransition:
+    def _row_matrices(self) -> tuple[FloatArray, FloatArray]:
         """
-        Exact transition of the row system over ``h`` (cached per step length).
+        Generators of the row systems (row convention ``x' = x M``).
 
-        Row convention ``x' = x M`` with ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``:
-        ``w' = w A + eps f`` (a row of ``Ĝ^+ Z_1``, eq. 25, with ``eps`` the held row of
-        ``Ĝ^+ e``), ``z_2' = z_2 (A + k c) + w k c`` (eqs. 26-27), ``u_0' = (w + z_2) k``
-        (eqs. 27, 11). Rows of ``Z_1`` with their ``e_i`` use the first three columns. The
-        saturated system is ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c`` (Sec. 6).
+        ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``: ``w' = w A + eps f`` (a row of
+        ``Ĝ^+ Z_1``, eq. 25, with ``eps`` the held row of ``Ĝ^+ e``),
+        ``z_2' = z_2 (A + k c) + w k c`` (eqs. 26-27), ``u_0' = (w + z_2) k`` (eqs. 27, 11).
+        Rows of ``Z_1`` with their ``e_i`` use the first three columns. The saturated system
+        is ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c`` (Sec. 6).
         """
-        tr = self._cache.get(h)
-        if tr is not None:
-            return tr
         a, f, k = self.estimator.a, self.estimator.f, self.controller.k
         kc = np.outer(k, C)
         mat = np.zeros((6, 6))
@@ -227,20 +243,49 @@ class Supervisor:
         mat[3:5, 3:5] = a + kc
         mat[0:2, 5] = k
         mat[3:5, 5] = k
-        half = expm(mat * (0.5 * h))
         sat = np.zeros((3, 3))
         sat[0:2, 0:2] = a
         sat[2, 0:2] = C
-        sat_half = expm(sat * (0.5 * h))
-        lam0 = self.config.convergence_rate
-        decay = math.exp(-2.0 * lam0 * h)
-        weights = np.array([decay, 4.0 * math.exp(-lam0 * h), 1.0]) * (h / 6.0)
-        tr = _RowTransition(np.hstack([half, half @ half]),
-                            np.hstack([sat_half, sat_half @ sat_half]), weights, decay)
+        return mat, sat
+
+    def _transition(self, h: float) -> _RowTransition:
+        """
+        Exact transition of the row systems over ``h`` and ``h / 2`` (cached per step length).
+
+        A control timer jitters, so most steps differ slightly from the nominal period ``h_0``:
+        their transition is ``T(h_0/2) exp(M (h - h_0)/2)`` with the small exponential summed
+        as a Taylor series to :data:`TAYLOR_TERMS` terms (``||M (h - h_0)/2|| <= 0.1`` keeps the
+        truncation below 1e-16 relative), so jitter costs a few small products, not an
+        ``expm``. Steps further from ``h_0`` get their own ``expm``.
+        """
+        if h == self._h0 and self._nominal is not None:
+            return self._nominal
+        tr = self._cache.get(h)
+        if tr is not None:
+            return tr
+        mat, sat = self._mats
+        delta = 0.5 * (h - self._h0)
+        if h != self._h0 and abs(delta) * self._mat_norm <= TAYLOR_RADIUS:
+            base = self._transition(self._h0)
+            tr = self._make_transition(h, base.both[:, :6] @ _expm_taylor(mat, delta),
+                                       base.sat_both[:, :3] @ _expm_taylor(sat, delta))
+        else:
+            tr = self._make_transition(h, expm(mat * (0.5 * h)), expm(sat * (0.5 * h)))
+        if h == self._h0:
+            self._nominal = tr
+            return tr
         self._cache[h] = tr
         if len(self._cache) > CACHE_SIZE:
             self._cache.popitem(last=False)
         return tr
+
+    def _make_transition(self, h: float, half: FloatArray,
+                         sat_half: FloatArray) -> _RowTransition:
+        lam0 = self.config.convergence_rate
+        decay = math.exp(-2.0 * lam0 * h)
+        weights = np.array([decay, 4.0 * math.exp(-lam0 * h), 1.0]) * (h / 6.0)
+        return _RowTransition(np.hstack([half, half @ half]),
+                              np.hstack([sat_half, sat_half @ sat_half]), weights, decay)
 
     # ------------------------------------------------------------------------------ step
     def _integrate(self, h: float) -> bool:

@@ -1,0 +1,288 @@
+"""
+Range-to-command latency of a real supervisor process over DDS, beside a bare rclpy echo.
+
+Usage::
+
+    python benchmarks/bench_latency.py [--duration 10] [--domain-id 44] [--json out.json]
+
+The benchmark process publishes ``range/n1..n3`` at 47 Hz like a UWB driver (every ``n1`` value
+unique, so each sample can be traced), and measures on this machine, in the same run:
+
+* **echo**: a tiny rclpy process that republishes each ``range/n1`` as a ``Twist`` at once —
+  the floor that DDS and rclpy set (publish -> echo's Twist received here);
+* **supervisor, first tick**: publish -> the ``cmd_vel`` of the first control tick whose state
+  holds the sample (``~/state`` says which ranges a tick held). This is what a range-triggered
+  design would achieve; the timer adds up to one control period;
+* **supervisor, first reflecting command**: publish -> the first ``cmd_vel`` that depends on
+  the sample. The supervisor is timer-driven and integrates ``[t_k, t_k+1]`` with the error
+  set at tick ``k`` (zero-order hold), so that is the command of tick ``k + 1``: one more
+  control period;
+* **tick -> received**: a command's stamp (its tick's clock time) -> its receipt here
+  (computation plus transport);
+
+and the supervisor's CPU share at the 50 Hz control rate (``utime + stime`` from
+``/proc/<pid>/stat`` over the measurement window, in % of one core), and the echo's.
+Commands are matched to ticks by ``use_stamped_cmd_vel:=true`` (stamp = ``~/state`` ``t``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+from pathlib import Path
+import platform
+import signal
+import subprocess
+import sys
+import time
+from typing import Any
+
+ROOT = Path(__file__).resolve().parents[1]
+if str(ROOT) not in sys.path:
+    sys.path.insert(0, str(ROOT))
+
+import numpy as np  # noqa: E402
+
+from formation_keeper.launcher import child_environment, node_command, pick_domain_from  # noqa: E402
+
+CONFIG = ROOT / 'config' / 'default.yaml'
+NAMES = ('n1', 'n2', 'n3')
+DESIRED = (2.8284, 2.8284, 5.4641)
+# Not a divisor of the 50 Hz control rate: the phase between a sample and the next tick sweeps
+# uniformly, as with a real sensor whose clock is not the controller's.
+RANGE_RATE = 47.0
+# n1's values cycle through base + STEP * k, k < CYCLE: unique within a cycle in float32.
+STEP = 1e-5
+CYCLE = 5000
+WARM_UP = 2.0
+STARTUP_TIMEOUT = 30.0
+
+
+def _proc_cpu_seconds(pid: int) -> float:
+    """``utime + stime`` of ``pid`` in seconds (fields 14 and 15 of /proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def run_echo() -> int:
+    """The echo process: every ``range/n1`` straight back as a ``Twist`` on ``echo/cmd_vel``."""
+    from geometry_msgs.msg import Twist
+    import rclpy
+    from rclpy.executors import ExternalShutdownException
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Range
+
+    rclpy.init()
+    node = rclpy.create_node('latency_echo')
+    pub = node.create_publisher(Twist, 'echo/cmd_vel', 10)
+
+    def on_range(msg: Range) -> None:
+        out = Twist()
+        out.linear.x = float(msg.range)
+        pub.publish(out)
+
+    node.create_subscription(Range, 'range/n1', on_range, qos_profile_sensor_data)
+    try:
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+def _percentiles(values_s: list[float]) -> dict[str, Any]:
+    if not values_s:
+        return {'count': 0}
+    ms = np.array(values_s) * 1e3
+    return {'count': int(ms.size), 'p50_ms': float(np.percentile(ms, 50)),
+            'p90_ms': float(np.percentile(ms, 90)), 'p99_ms': float(np.percentile(ms, 99)),
+            'max_ms': float(ms.max()), 'mean_ms': float(ms.mean())}
+
+
+def measure(duration: float, domain: int) -> dict[str, Any]:
+    """Start supervisor and echo, feed ranges, return the figures."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    from geometry_msgs.msg import Twist, TwistStamped
+    import rclpy
+    from rclpy.context import Context
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.qos import qos_profile_sensor_data
+    from sensor_msgs.msg import Range
+    from std_msgs.msg import Float64MultiArray
+
+    from formation_keeper.nodes import conversions as conv
+
+    env = child_environment(domain)
+    sup_argv = node_command('supervisor') + [
+        '--ros-args', '--params-file', str(CONFIG), '-p', 'use_stamped_cmd_vel:=true',
+        '-p', 'dwell_time_check:=false']
+    supervisor = subprocess.Popen(sup_argv, env=env, stdout=subprocess.DEVNULL,
+                                  stderr=subprocess.DEVNULL)
+    echo = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--echo'], env=env,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    context = Context()
+    rclpy.init(args=[], context=context, domain_id=domain)
+    node = rclpy.create_node('latency_bench', context=context)
+    executor = SingleThreadedExecutor(context=context)
+    executor.add_node(node)
+    pubs = [node.create_publisher(Range, f'range/{n}', qos_profile_sensor_data) for n in NAMES]
+    sent: dict[float, float] = {}          # n1 value (as float32) -> send time
+    seq = [0]
+    measuring = [False]
+    states: list[tuple[float, float]] = []  # (tick t, held n1)
+    commands: dict[float, tuple[float, float]] = {}  # tick t -> (received monotonic, wall)
+    echoes: list[tuple[float, float]] = []   # (received, value)
+    status = [0.0]
+
+    def send() -> None:
+        k = seq[0] % CYCLE
+        seq[0] += 1
+        now = node.get_clock().now()
+        for i, pub in enumerate(pubs):
+            value = DESIRED[i] + (STEP * k if i == 0 else 0.0)
+            msg = Range(radiation_type=conv.UWB_RADIATION_TYPE, min_range=0.05,
+                        max_range=200.0, range=value, variance=0.0025)
+            msg.header.stamp = now.to_msg()
+            if i == 0:
+                key = float(np.float32(value))
+                if measuring[0]:
+                    sent[key] = time.monotonic()
+                else:
+                    sent.pop(key, None)
+            pub.publish(msg)
+
+    def on_state(msg: Float64MultiArray) -> None:
+        d = conv.multiarray_to_dict(msg)
+        status[0] = d['status']
+        if measuring[0]:
+            states.append((d['t'], d['held_n1']))
+
+    def on_cmd(msg: TwistStamped) -> None:
+        if measuring[0]:
+            commands[round(conv.time_to_seconds(msg.header.stamp), 6)] = (time.monotonic(),
+                                                                         time.time())
+
+    def on_echo(msg: Twist) -> None:
+        if measuring[0]:
+            echoes.append((time.monotonic(), float(np.float32(msg.linear.x))))
+
+    node.create_subscription(Float64MultiArray, '/supervisor/state', on_state, 100)
+    node.create_subscription(TwistStamped, 'cmd_vel', on_cmd, 100)
+    node.create_subscription(Twist, 'echo/cmd_vel', on_echo, 100)
+    node.create_timer(1.0 / RANGE_RATE, send)
+    try:
+        end = time.monotonic() + STARTUP_TIMEOUT
+        while status[0] != conv.STATUS_CODES['ok'] or node.count_subscribers('range/n1') < 2:
+            executor.spin_once(timeout_sec=0.01)
+            if time.monotonic() > end:
+                raise RuntimeError('supervisor or echo did not come up')
+        end = time.monotonic() + WARM_UP
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        measuring[0] = True
+        cpu0 = {p.pid: _proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
+        wall0 = time.monotonic()
+        end = wall0 + duration
+        while time.monotonic() < end:
+            executor.spin_once(timeout_sec=0.01)
+        cpu1 = {p.pid: _proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
+        wall = time.monotonic() - wall0
+        measuring[0] = False
+        for _ in range(20):                        # collect what is in flight
+            executor.spin_once(timeout_sec=0.01)
+    finally:
+        for p in (supervisor, echo):
+            if p.poll() is None:
+                p.send_signal(signal.SIGINT)
+        for p in (supervisor, echo):
+            try:
+                p.wait(timeout=10)
+            except subprocess.TimeoutExpired:
+                p.kill()
+        executor.shutdown(timeout_sec=1.0)
+        node.destroy_node()
+        rclpy.try_shutdown(context=context)
+
+    echo_lat = [t - sent[v] for t, v in echoes if v in sent]
+    ticks = sorted(commands)
+    first_tick: list[float] = []
+    reflecting: list[float] = []
+    seen: set[float] = set()
+    for t, held in sorted(states):
+        key = float(np.float32(held))
+        if key in seen or key not in sent:
+            continue
+        seen.add(key)
+        k = round(t, 6)
+        if k not in commands:
+            continue
+        first_tick.append(commands[k][0] - sent[key])
+        i = int(np.searchsorted(ticks, k, side='right'))
+        if i < len(ticks):
+            reflecting.append(commands[ticks[i]][0] - sent[key])
+    transport = [wall_rx - t for t, (_, wall_rx) in commands.items()]
+    period = 1.0 / 50.0
+    return {
+        'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
+                    'platform': platform.platform()},
+        'control_rate_hz': 50.0, 'range_rate_hz': RANGE_RATE, 'duration_s': wall,
+        'samples_sent': len(sent),
+        'echo': _percentiles(echo_lat),
+        'supervisor_first_tick': _percentiles(first_tick),
+        'supervisor_first_reflecting_command': _percentiles(reflecting),
+        'supervisor_tick_to_received': _percentiles(transport),
+        'control_period_ms': period * 1e3,
+        'cpu_percent_of_one_core': {
+            'supervisor': 100.0 * (cpu1[supervisor.pid] - cpu0[supervisor.pid]) / wall,
+            'echo': 100.0 * (cpu1[echo.pid] - cpu0[echo.pid]) / wall},
+    }
+
+
+def _print(result: dict[str, Any]) -> None:
+    print(f'machine: {result["machine"]["cpus"]} CPUs, Python {result["machine"]["python"]}, '
+          f'{result["machine"]["platform"]}')
+    print(f'ranges at {result["range_rate_hz"]:g} Hz per link, control at '
+          f'{result["control_rate_hz"]:g} Hz (period {result["control_period_ms"]:g} ms), '
+          f'{result["duration_s"]:.1f} s measured')
+    rows = [('echo (rclpy, Range -> Twist)', 'echo'),
+            ('supervisor: first tick holding it', 'supervisor_first_tick'),
+            ('supervisor: first reflecting cmd_vel', 'supervisor_first_reflecting_command'),
+            ('supervisor: tick stamp -> received', 'supervisor_tick_to_received')]
+    print(f'{"latency":40s} {"n":>6s} {"p50 ms":>8s} {"p99 ms":>8s} {"max ms":>8s}')
+    for label, key in rows:
+        r = result[key]
+        if not r.get('count'):
+            print(f'{label:40s} {0:6d}')
+            continue
+        print(f'{label:40s} {r["count"]:6d} {r["p50_ms"]:8.2f} {r["p99_ms"]:8.2f} '
+              f'{r["max_ms"]:8.2f}')
+    cpu = result['cpu_percent_of_one_core']
+    print(f'CPU (% of one core): supervisor {cpu["supervisor"]:.1f}, echo {cpu["echo"]:.1f}')
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0].strip())
+    parser.add_argument('--duration', type=float, default=10.0, help='measured seconds')
+    parser.add_argument('--domain-id', type=int, default=None,
+                        help='ROS_DOMAIN_ID (default: the first unused of 44, 47, 50)')
+    parser.add_argument('--json', type=Path, default=None, help='write the figures here')
+    parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.echo:
+        return run_echo()
+    domain = args.domain_id if args.domain_id is not None else pick_domain_from((44, 47, 50))
+    result = measure(args.duration, domain)
+    _print(result)
+    if args.json is not None:
+        args.json.write_text(json.dumps(result, indent=2) + '\n')
+        print(f'wrote {args.json}')
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

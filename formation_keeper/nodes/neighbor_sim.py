@@ -1,0 +1,273 @@
+"""
+The ``neighbor_sim`` node: the truth of a scenario, for running the supervisor without robots.
+
+It moves the neighbours (eq. 1) and agent 0, which integrates the velocity command it receives
+(eq. 2, in agent 0's own frame, rotated by the hidden ``agent0_heading``), and measures noisy
+ranges with the core's noise model.
+
+Topics (relative names):
+
+* subscribes ``cmd_vel`` (``geometry_msgs/Twist``) and ``cmd_vel_stamped`` (``TwistStamped``);
+  a command older than :data:`COMMAND_TIMEOUT` counts as zero, as a real base's watchdog does;
+* publishes ``range/<neighbor>`` (``sensor_msgs/Range``, sensor-data QoS) at ``range_rate`` per
+  link, each link with its own random phase; lost samples (dropouts) are not published; values
+  outside ``[range_min, range_max]`` are sent as -Inf/+Inf (REP 117). Range has no radio type:
+  UWB ranges carry ``radiation_type = ULTRASOUND`` by convention (see
+  :mod:`formation_keeper.nodes.conversions`), ``field_of_view = 0`` and
+  ``variance = noise_std^2``;
+* ``truth/agent0`` and ``truth/<neighbor>`` (``geometry_msgs/PoseStamped`` in ``world_frame``)
+  and ``truth/range_error`` (``std_msgs/Float64``, sqrt(sum_i (||x_i - x_0|| - d_i)^2), only if
+  ``desired_distances`` is set) at :data:`POSE_RATE`; ``truth/markers``
+  (``visualization_msgs/MarkerArray``) at :data:`MARKER_RATE`;
+* ``/clock`` (``rosgraph_msgs/Clock``) every step when ``publish_clock`` is true.
+
+Time: without ``publish_clock`` the simulation runs on the node's clock (which may itself be
+sim time from elsewhere). With ``publish_clock`` the node runs on the wall clock (it must not use
+sim time) and the simulated time is ``time_scale`` times the elapsed wall time, starting at 0;
+the other nodes then set ``use_sim_time``. ``sim_rate`` is the number of steps per second of the
+node's own clock; range samples fall at their exact times within a step.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from typing import Any
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+import numpy as np
+from numpy.typing import NDArray
+from rclpy.clock import Clock, ClockType
+from rclpy.node import Node
+from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import Range
+from std_msgs.msg import Float64
+from visualization_msgs.msg import MarkerArray
+
+from formation_keeper.core.config import (
+    NEIGHBOR_SIM_NODE_PARAMETERS,
+    ScenarioConfig,
+)
+from formation_keeper.core.errors import ConfigError
+from formation_keeper.core.scenario import range_error_norm, Truth
+from formation_keeper.core.simulate import noise_model
+from formation_keeper.nodes import conversions as conv
+from formation_keeper.nodes.params import (
+    declare_parameters,
+    refuse_read_only,
+    run_node,
+    spec_values,
+    unknown_overrides,
+)
+
+FloatArray = NDArray[np.float64]
+
+NODE_NAME = 'neighbor_sim'
+# A velocity command older than this (s, simulated) counts as zero (a base's watchdog).
+COMMAND_TIMEOUT = 0.5
+# Rates of the truth topics (Hz of the node's own clock).
+POSE_RATE = 20.0
+MARKER_RATE = 5.0
+# Samples due longer ago than this (s) when a step finally runs are dropped, not sent in a burst.
+MAX_CATCH_UP = 0.5
+# frame_id of the Range messages: the UWB antenna on agent 0.
+RANGE_FRAME = 'base_link'
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+
+ALL_PARAMETERS = NEIGHBOR_SIM_NODE_PARAMETERS
+
+
+class NeighborSimNode(Node):
+    """Truth, noisy ranges and visualisation of a scenario, driven by agent 0's commands."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_parameters(self, ALL_PARAMETERS)
+        for name in unknown_overrides(self, ALL_PARAMETERS):
+            self.get_logger().warning(f'ignoring unknown parameter {name!r}')
+        self.config = ScenarioConfig.from_params(
+            spec_values(values, NEIGHBOR_SIM_NODE_PARAMETERS))
+        self.add_on_set_parameters_callback(refuse_read_only(ALL_PARAMETERS))
+        cfg = self.config
+        self.publish_clock = bool(values['publish_clock'])
+        self.time_scale = float(values['time_scale'])
+        self.world_frame = str(values['world_frame'])
+        self.range_min = float(values['range_min'])
+        self.range_max = float(values['range_max'])
+        if self.range_min >= self.range_max:
+            raise ConfigError('range_max', f'must exceed range_min ({self.range_min} m)')
+        if self.publish_clock and self.get_parameter('use_sim_time').value:
+            raise ConfigError('publish_clock', 'the node that publishes /clock must not use sim '
+                              'time: set use_sim_time false for neighbor_sim')
+        if not self.publish_clock and self.time_scale != 1.0:
+            self.get_logger().warning('time_scale has no effect without publish_clock: the '
+                                      'simulation follows the node clock')
+        desired = values['desired_distances']
+        if desired and len(desired) != cfg.n:
+            raise ConfigError('desired_distances', f'expected {cfg.n} values (one per '
+                              f'neighbour) or none, got {len(desired)}')
+        self.desired = np.array(desired, dtype=float) if desired else None
+
+        self.truth = Truth(cfg)
+        self.noise = noise_model(cfg)
+        self.rng = np.random.default_rng(cfg.seed)
+        self.period = 1.0 / cfg.range_rate
+        self.phases = self.rng.random(cfg.n) * self.period
+        self.next_index = np.zeros(cfg.n, dtype=np.int64)
+        self.variance = cfg.noise_std ** 2
+        self.command = np.zeros(2)
+        self.command_expiry = -math.inf
+        self.commands_received = 0
+        self.samples_published = 0
+        self.samples_dropped = 0
+
+        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
+        self._wall0: float | None = None   # own clock at the first step
+        self._epoch = 0.0                  # stamp time of simulated t = 0
+        self._next_pose = 0.0
+        self._next_marker = 0.0
+
+        self._range_pubs = [self.create_publisher(Range, f'range/{name}',
+                                                  qos_profile_sensor_data)
+                            for name in cfg.neighbor_names]
+        self._agent0_pub = self.create_publisher(PoseStamped, 'truth/agent0', 10)
+        self._neighbor_pubs = [self.create_publisher(PoseStamped, f'truth/{name}', 10)
+                               for name in cfg.neighbor_names]
+        self._marker_pub = self.create_publisher(MarkerArray, 'truth/markers', 10)
+        self._error_pub = (self.create_publisher(Float64, 'truth/range_error', 10)
+                           if self.desired is not None else None)
+        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
+                           if self.publish_clock else None)
+        self.create_subscription(Twist, 'cmd_vel', self._on_twist, COMMAND_QOS)
+        self.create_subscription(TwistStamped, 'cmd_vel_stamped', self._on_twist_stamped,
+                                 COMMAND_QOS)
+        self.create_timer(1.0 / float(values['sim_rate']), self._on_step)
+        clock = (f'publishing /clock at {self.time_scale:g}x wall time' if self.publish_clock
+                 else 'on the node clock')
+        self.get_logger().info(
+            f'{cfg.n} neighbours ({", ".join(cfg.neighbor_names)}), ranges at '
+            f'{cfg.range_rate:g} Hz per link, noise std {cfg.noise_std:g} m, '
+            f'{float(values["sim_rate"]):g} steps/s {clock}; truth/range_error '
+            + ('published' if self.desired is not None else 'off (no desired_distances)'))
+
+    # ----------------------------------------------------------------------------- time
+    def _own_seconds(self) -> float:
+        clock = self._steady if self.publish_clock else self.get_clock()
+        return clock.now().nanoseconds * 1e-9
+
+    def _sim_time(self) -> float | None:
+        """Simulated seconds since the start (None before the first step)."""
+        if self._wall0 is None:
+            return None
+        elapsed = self._own_seconds() - self._wall0
+        return elapsed * self.time_scale if self.publish_clock else elapsed
+
+    # ------------------------------------------------------------------------ callbacks
+    def _on_twist(self, msg: Twist) -> None:
+        self._set_command(conv.twist_to_velocity(msg))
+
+    def _on_twist_stamped(self, msg: TwistStamped) -> None:
+        self._set_command(conv.twist_to_velocity(msg.twist))
+
+    def _set_command(self, velocity: FloatArray) -> None:
+        self.commands_received += 1
+        if not np.all(np.isfinite(velocity)):
+            self.get_logger().warning('non-finite velocity command treated as zero',
+                                      throttle_duration_sec=1.0)
+            velocity = np.zeros(2)
+        t = self._sim_time()
+        if t is None:
+            return
+        self._advance_to(t)
+        self.command = velocity
+        self.command_expiry = t + COMMAND_TIMEOUT
+
+    def _on_step(self) -> None:
+        own = self._own_seconds()
+        if self._wall0 is None:
+            self._wall0 = own
+            self._epoch = 0.0 if self.publish_clock else own
+        t = self._sim_time()
+        assert t is not None
+        if self._clock_pub is not None:
+            self._clock_pub.publish(conv.clock_message(self._epoch + t))
+        if t < self.truth.t:
+            self.get_logger().warning('clock went backwards: step skipped',
+                                      throttle_duration_sec=1.0)
+            return
+        self._advance_to(t)
+        if own >= self._next_pose:
+            self._next_pose = max(self._next_pose + 1.0 / POSE_RATE, own)
+            self._publish_truth(t)
+        if own >= self._next_marker:
+            self._next_marker = max(self._next_marker + 1.0 / MARKER_RATE, own)
+            self._marker_pub.publish(conv.formation_markers(
+                self.truth.x0, self.truth.neighbors(t), self._epoch + t, self.world_frame))
+
+    # ---------------------------------------------------------------------------- truth
+    def _advance_to(self, t: float) -> None:
+        """Measure every range due up to ``t`` and move agent 0 there (watchdog applied)."""
+        if t <= self.truth.t:
+            return
+        if self.command_expiry < t and np.any(self.command != 0.0):
+            if self.command_expiry > self.truth.t:
+                self._measure_and_move(self.command_expiry, self.command)
+            self.command = np.zeros(2)
+        self._measure_and_move(t, self.command)
+
+    def _measure_and_move(self, t: float, command: FloatArray) -> None:
+        """Publish the range samples in ``(truth.t, t]`` (command held), then move to ``t``."""
+        times, links = self._due_samples(t)
+        if times.size:
+            true = np.array([self.truth.ranges(ts, command)[link]
+                             for ts, link in zip(times, links)])
+            measured = self.noise.corrupt(true, links, self.rng)
+            for ts, link, y in zip(times, links, measured):
+                if math.isnan(y):
+                    continue   # a dropout: nothing is sent
+                self._range_pubs[link].publish(conv.range_message(
+                    float(y), self._epoch + float(ts), RANGE_FRAME, self.range_min,
+                    self.range_max, self.variance))
+                self.samples_published += 1
+        self.truth.advance(t, command)
+
+    def _due_samples(self, t: float) -> tuple[FloatArray, NDArray[np.int64]]:
+        """Times and links of the samples due in ``(truth.t, t]``, in time order."""
+        all_times: list[float] = []
+        all_links: list[int] = []
+        oldest = t - MAX_CATCH_UP
+        for link in range(self.config.n):
+            while True:
+                ts = self.phases[link] + self.next_index[link] * self.period
+                if ts > t:
+                    break
+                self.next_index[link] += 1
+                if ts < oldest:
+                    self.samples_dropped += 1
+                    continue
+                all_times.append(ts)
+                all_links.append(link)
+        order = np.argsort(np.array(all_times), kind='stable')
+        return (np.array(all_times, dtype=float)[order],
+                np.array(all_links, dtype=np.int64)[order])
+
+    def _publish_truth(self, t: float) -> None:
+        stamp = self._epoch + t
+        neighbors = self.truth.neighbors(t)
+        self._agent0_pub.publish(conv.pose_stamped(self.truth.x0, self.truth.heading, stamp,
+                                                   self.world_frame))
+        for pub, p in zip(self._neighbor_pubs, neighbors):
+            pub.publish(conv.pose_stamped(p, 0.0, stamp, self.world_frame))
+        if self._error_pub is not None and self.desired is not None:
+            error = range_error_norm(neighbors, self.truth.x0, self.desired)
+            self._error_pub.publish(conv.float64(error))
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run formation_keeper neighbor_sim``."""
+    return run_node(NeighborSimNode, NODE_NAME, args)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,345 @@
+"""
+The ``supervisor`` node: the range-only formation keeper on agent 0, thin over the core.
+
+Topics (relative names, so ``-r __ns:=/agent0`` and remaps integrate it with another stack):
+
+* subscribes ``range/<neighbor>`` (``sensor_msgs/Range``, sensor-data QoS), one per name in
+  ``neighbor_names``;
+* publishes ``cmd_vel`` (``geometry_msgs/Twist``, or ``TwistStamped`` with
+  ``use_stamped_cmd_vel``; reliable) every control tick, ``~/state`` (labelled
+  ``std_msgs/Float64MultiArray``, see :mod:`formation_keeper.nodes.conversions`) every tick and
+  ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) every ``diagnostics_period``.
+
+Time: the node's clock (``use_sim_time`` works). A range's sample time is the clock at receipt,
+not its header stamp: the stamps of another machine's clock cannot be trusted to agree with
+ours, and the hold semantics of the core only needs the order of arrival. Stamps more than
+:data:`FUTURE_STAMP_TOLERANCE` ahead of the clock are counted per link (a clock problem worth
+seeing in ``/diagnostics``) and the sample is still used. The control loop is a timer of the
+node's clock at ``control_rate``; the watchdog (stale links -> zero command, integrators
+frozen) and the reset on time going backwards are the core's.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+import functools
+import math
+import multiprocessing
+from multiprocessing.connection import Connection
+import os
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray
+from geometry_msgs.msg import Twist, TwistStamped
+import numpy as np
+from rclpy.duration import Duration
+from rclpy.node import Node
+from rclpy.qos import (
+    DurabilityPolicy,
+    qos_profile_sensor_data,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+from sensor_msgs.msg import Range
+from std_msgs.msg import Float64MultiArray, String
+import yaml
+
+from formation_keeper.analysis.replay import encode_inputs
+from formation_keeper.core.config import (
+    BOOL,
+    DOUBLE,
+    ParameterSpec,
+    STRING,
+    SUPERVISOR_PARAMETERS,
+    SupervisorConfig,
+)
+from formation_keeper.core.supervisor import LinkStats, OK, STALE, Supervisor, TIME_RESET, WAITING
+from formation_keeper.nodes import conversions as conv
+from formation_keeper.nodes.params import (
+    declare_parameters,
+    refuse_read_only,
+    run_node,
+    spec_values,
+    unknown_overrides,
+)
+
+NODE_NAME = 'supervisor'
+DIAGNOSTIC_NAME = 'supervisor: formation keeping'
+# A header stamp this far ahead of our clock (s) counts as "from the future".
+FUTURE_STAMP_TOLERANCE = 0.1
+# A link whose fraction of gated samples over one diagnostics period exceeds this is reported.
+GATED_WARN_FRACTION = 0.2
+# How long the final zero command may wait to be acknowledged by subscribers (s).
+FINAL_COMMAND_TIMEOUT = 0.5
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
+# The input log must reach the recorder whole (replay reproduces commands from it).
+# Transient local with a deep history, so that a recorder joining a minute late still gets the
+# log from tick 0.
+INPUTS_QOS = QoSProfile(depth=3000, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+# The parameters, latched for late subscribers such as a recorder started later.
+CONFIG_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+# Parameters of the node only (the core's are SUPERVISOR_PARAMETERS).
+SUPERVISOR_NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec('use_stamped_cmd_vel', BOOL, False, '',
+                  'Publish geometry_msgs/TwistStamped on cmd_vel instead of Twist (Nav2 on '
+                  'Jazzy takes Twist, on Kilted TwistStamped).'),
+    ParameterSpec('frame_id', STRING, 'base_link', '',
+                  "frame_id of TwistStamped commands: agent 0's own (command) frame."),
+    ParameterSpec('diagnostics_period', DOUBLE, 1.0, 's',
+                  'Period of the /diagnostics status.', 0.1, 60.0),
+    ParameterSpec('dwell_time_check', BOOL, True, '',
+                  'Compute the dwell-time bound of the parameter set at start-up (in a '
+                  'low-priority background process, so a large cover does not delay the '
+                  'control loop) and warn if dwell_time is below it.'),
+)
+ALL_PARAMETERS = SUPERVISOR_PARAMETERS + SUPERVISOR_NODE_PARAMETERS
+
+
+def _dwell_bound_worker(config: SupervisorConfig, conn: Connection) -> None:
+    """Child process: compute the dwell-time bound at the lowest priority and send it."""
+    try:
+        os.nice(19)
+    except OSError:
+        pass
+    try:
+        conn.send(('ok', Supervisor(config).dwell_time_bound()))
+    except Exception as exc:  # noqa: BLE001 - reported to the parent, never fatal
+        conn.send(('error', str(exc)))
+    conn.close()
+
+
+class SupervisorNode(Node):
+    """ROS adapter of :class:`formation_keeper.core.supervisor.Supervisor`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_parameters(self, ALL_PARAMETERS)
+        for name in unknown_overrides(self, ALL_PARAMETERS):
+            self.get_logger().warning(f'ignoring unknown parameter {name!r}')
+        self.config = SupervisorConfig.from_params(spec_values(values, SUPERVISOR_PARAMETERS))
+        self.add_on_set_parameters_callback(refuse_read_only(ALL_PARAMETERS))
+        self.supervisor = Supervisor(self.config)
+        self.names = self.config.neighbor_names
+        self.stamped = bool(values['use_stamped_cmd_vel'])
+        self.frame_id = str(values['frame_id'])
+        n = self.config.n
+        self._future_stamps = [0] * n
+        self._invalid_kinds: list[Counter[str]] = [Counter() for _ in range(n)]
+        self._status = WAITING
+        self._status_since = self._now()
+        self._command_faults = 0
+        self._fault_in_period = False
+        self._reset_in_period = False
+        self._links_before = [LinkStats() for _ in range(n)]
+        self._dwell_bound: float | None = None
+        self._bound_conn: Connection | None = None
+        self._bound_process: multiprocessing.process.BaseProcess | None = None
+
+        self._cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist,
+                                              'cmd_vel', COMMAND_QOS)
+        self._state_pub = self.create_publisher(Float64MultiArray, '~/state', 10)
+        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        # What the core saw and did, tick by tick, for `formation-keeper replay`.
+        self._inputs_pub = self.create_publisher(Float64MultiArray, '~/inputs', INPUTS_QOS)
+        self._samples: list[tuple[int, float, float]] = []
+        self._tick = 0
+        self._config_pub = self.create_publisher(String, '~/config', CONFIG_QOS)
+        core_values = spec_values(values, SUPERVISOR_PARAMETERS)
+        self._config_pub.publish(String(data=yaml.safe_dump(
+            {k: list(v) if isinstance(v, (list, tuple)) else v
+             for k, v in core_values.items()}, sort_keys=True)))
+        for i, name in enumerate(self.names):
+            self.create_subscription(Range, f'range/{name}', functools.partial(self._on_range, i),
+                                     qos_profile_sensor_data)
+        self.create_timer(1.0 / self.config.control_rate, self._on_tick)
+        self.create_timer(float(values['diagnostics_period']), self._on_diagnostics)
+        self._log_summary()
+        if values['dwell_time_check']:
+            self._start_dwell_bound()
+
+    # -------------------------------------------------------------------------- helpers
+    def _now(self) -> float:
+        return self.get_clock().now().nanoseconds * 1e-9
+
+    def _log_summary(self) -> None:
+        cfg = self.config
+        pset = self.supervisor.pset
+        balls = 'unconstrained' if pset.unconstrained else f'{len(pset.balls)} balls'
+        topic = self._cmd_pub.topic_name
+        kind = 'TwistStamped' if self.stamped else 'Twist'
+        self.get_logger().info(
+            f'{cfg.n} neighbours ({", ".join(self.names)}), parameter set P: {balls} '
+            f'({cfg.parameter_set}), control {cfg.control_rate:g} Hz, dwell_time '
+            f'{cfg.dwell_time:g} s, max_speed {cfg.max_speed:g} m/s, stale_timeout '
+            f'{cfg.stale_timeout:g} s; {kind} on {topic}')
+
+    def _start_dwell_bound(self) -> None:
+        """Compute the dwell-time bound in a spawned, niced process (it takes seconds)."""
+        try:
+            ctx = multiprocessing.get_context('spawn')
+            parent, child = ctx.Pipe(duplex=False)
+            proc = ctx.Process(target=_dwell_bound_worker, args=(self.config, child),
+                               name='dwell_time_bound', daemon=True)
+            proc.start()
+            child.close()
+        except Exception as exc:  # noqa: BLE001 - diagnostics only
+            self.get_logger().warning(f'dwell-time bound not computed: {exc}')
+            return
+        self._bound_conn, self._bound_process = parent, proc
+        self.get_logger().info('dwell-time bound: computing in the background')
+
+    def _poll_dwell_bound(self) -> None:
+        conn = self._bound_conn
+        if conn is None or not conn.poll():
+            return
+        try:
+            kind, value = conn.recv()
+        except (EOFError, OSError):
+            kind, value = 'error', 'the background process died'
+        self._stop_dwell_bound()
+        if kind != 'ok':
+            self.get_logger().warning(f'dwell-time bound not computed: {value}')
+            return
+        bound = float(value)
+        self._dwell_bound = bound
+        tau = self.config.dwell_time
+        if not math.isfinite(bound):
+            self.get_logger().warning(
+                f'no finite dwell-time bound for this parameter set (dwell_time {tau:g} s): '
+                'the guarantee of the paper does not apply')
+        elif tau < bound:
+            self.get_logger().warning(
+                f'dwell_time {tau:g} s is below the dwell-time bound {bound:.3g} s of this '
+                'parameter set; the bound is conservative, so this is allowed, but the '
+                'guarantee of the paper needs dwell_time >= the bound')
+        else:
+            self.get_logger().info(f'dwell_time {tau:g} s meets the dwell-time bound '
+                                   f'{bound:.3g} s')
+
+    def _stop_dwell_bound(self) -> None:
+        if self._bound_conn is not None:
+            self._bound_conn.close()
+            self._bound_conn = None
+        proc = self._bound_process
+        if proc is not None:
+            if proc.is_alive():
+                proc.terminate()
+            proc.join(timeout=1.0)
+            self._bound_process = None
+
+    # ------------------------------------------------------------------------ callbacks
+    def _on_range(self, link: int, msg: Range) -> None:
+        t = self._now()
+        sample = conv.range_sample(msg)
+        if sample.stamp > t + FUTURE_STAMP_TOLERANCE:
+            self._future_stamps[link] += 1
+        if not sample.valid:
+            self._invalid_kinds[link][sample.flag] += 1
+        # Flagged samples go in as NaN: the core counts them as invalid.
+        self.supervisor.add_range(link, t, sample.value)
+        self._samples.append((link, t, sample.value))
+
+    def _on_tick(self) -> None:
+        t = self._now()
+        cmd = self.supervisor.update(t)
+        velocity = cmd.velocity
+        if not np.all(np.isfinite(velocity)):
+            velocity = np.zeros(2)
+            self._command_faults += 1
+            self._fault_in_period = True
+            self.get_logger().error('non-finite command replaced by zero',
+                                    throttle_duration_sec=1.0)
+        self._publish_command(velocity, t)
+        self._inputs_pub.publish(Float64MultiArray(
+            data=encode_inputs(t, self._tick, cmd.velocity, cmd.status, self._samples)))
+        self._samples.clear()
+        self._tick += 1
+        self._log_transition(cmd.status, t)
+        if cmd.switched:
+            self.get_logger().debug(
+                f'switch {self.supervisor.logic.switches}: G_hat = '
+                f'{np.array2string(self.supervisor.g_hat, precision=4)}')
+        self._state_pub.publish(conv.state_to_multiarray(self.supervisor.snapshot(t),
+                                                         self.names))
+
+    def _publish_command(self, velocity: np.ndarray, t: float) -> None:
+        if self.stamped:
+            self._cmd_pub.publish(conv.velocity_to_twist_stamped(velocity, t, self.frame_id))
+        else:
+            self._cmd_pub.publish(conv.velocity_to_twist(velocity))
+
+    def _log_transition(self, status: str, t: float) -> None:
+        previous = self._status
+        if status == previous:
+            return
+        log = self.get_logger()
+        if status == TIME_RESET:
+            self._reset_in_period = True
+            log.warning(f'time went backwards (now {t:.3f} s): supervisor state reset '
+                        f'(reset {self.supervisor.time_resets})')
+        elif status == STALE:
+            ages = self.supervisor.snapshot(t).link_ages
+            stale = [f'{n} ({age:.2f} s)' for n, age in zip(self.names, ages)
+                     if not age <= self.config.stale_timeout]
+            log.warning(f'no range for more than {self.config.stale_timeout:g} s from '
+                        f'{", ".join(stale)}: commanding zero, integrators frozen')
+        elif status == OK and previous == STALE:
+            log.info(f'all links delivering again after {t - self._status_since:.2f} s: '
+                     'resuming')
+        elif status == OK:
+            log.info('all links delivering: control running')
+        elif status == WAITING and previous == TIME_RESET:
+            log.info('waiting for every link to deliver after the reset')
+        self._status = status
+        self._status_since = t
+
+    def _on_diagnostics(self) -> None:
+        self._poll_dwell_bound()
+        t = self._now()
+        state = self.supervisor.snapshot(t)
+        gated = conv.gated_fractions(state.links, self._links_before)
+        self._links_before = list(state.links)
+        level, message = conv.supervisor_level(
+            state, self.names, self.config.stale_timeout, gated, GATED_WARN_FRACTION,
+            self._reset_in_period, self._fault_in_period)
+        self._reset_in_period = False
+        self._fault_in_period = False
+        extra = {'time resets': str(self.supervisor.time_resets),
+                 'non-finite commands': str(self._command_faults),
+                 'dwell time [s]': f'{self.config.dwell_time:g}',
+                 'dwell-time bound [s]': ('not computed' if self._dwell_bound is None
+                                          else f'{self._dwell_bound:.4g}')}
+        for name, future, kinds in zip(self.names, self._future_stamps, self._invalid_kinds):
+            extra[f'{name} future stamps'] = str(future)
+            extra[f'{name} invalid kinds'] = ', '.join(
+                f'{k}: {v}' for k, v in sorted(kinds.items())) or 'none'
+        values = conv.diagnostic_values(state, self.names, extra)
+        status = conv.diagnostic_status(DIAGNOSTIC_NAME, self.get_fully_qualified_name(),
+                                        level, message, values)
+        msg = DiagnosticArray(status=[status])
+        msg.header.stamp = conv.seconds_to_time(t)
+        self._diag_pub.publish(msg)
+
+    # ------------------------------------------------------------------------- shutdown
+    def stop(self) -> None:
+        """Publish a final zero command (the robot must not keep the last one)."""
+        self._publish_command(np.zeros(2), self._now())
+        self._cmd_pub.wait_for_all_acked(Duration(nanoseconds=int(FINAL_COMMAND_TIMEOUT * 1e9)))
+
+    def destroy_node(self) -> None:
+        """Stop the background bound computation, then destroy the node."""
+        self._stop_dwell_bound()
+        super().destroy_node()
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point of ``ros2 run formation_keeper supervisor``."""
+    return run_node(SupervisorNode, NODE_NAME, args, before_destroy=SupervisorNode.stop)
+
+
+if __name__ == '__main__':
+    sys.exit(main())

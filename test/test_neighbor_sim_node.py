@@ -1,0 +1,216 @@
+"""
+Tests of the ``neighbor_sim`` node: a real process, observed and driven from this test.
+
+Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of
+these tests' own (``FK_TEST_DOMAIN_ID_NEIGHBOR_SIM``, else the first unused of 32, 35, 38, 41),
+on a private ``Context``.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+import math
+import os
+from pathlib import Path
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+rclpy = pytest.importorskip('rclpy')
+
+from geometry_msgs.msg import PoseStamped, Twist, TwistStamped  # noqa: E402
+import numpy as np  # noqa: E402
+from rclpy.context import Context  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.node import Node  # noqa: E402
+from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from sensor_msgs.msg import Range  # noqa: E402
+from std_msgs.msg import Float64  # noqa: E402
+from visualization_msgs.msg import MarkerArray  # noqa: E402
+
+from formation_keeper.core.config import load_params_file  # noqa: E402
+from formation_keeper.core.geometry import rotation  # noqa: E402
+from formation_keeper.launcher import pick_domain_from  # noqa: E402
+from formation_keeper.nodes import conversions as conv  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config' / 'default.yaml'
+# The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
+# machine uses (another run of the suite may be going on).
+DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_NEIGHBOR_SIM'
+DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((32, 35, 38, 41)))
+SCENARIO = load_params_file(CONFIG)['neighbor_sim']
+DESIRED = load_params_file(CONFIG)['supervisor']['desired_distances']
+NAMES = tuple(SCENARIO['neighbor_names'])
+RANGE_RATE = float(SCENARIO['range_rate'])
+HEADING = float(SCENARIO['agent0_heading'])
+VELOCITY = np.array(SCENARIO['formation_velocity'])
+NOISE_STD = float(SCENARIO['noise_std'])
+DISCOVERY_TIMEOUT = 15.0
+
+
+def _environment() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
+    return env
+
+
+def _xy(msg: PoseStamped) -> np.ndarray:
+    return np.array([msg.pose.position.x, msg.pose.position.y])
+
+
+class Observer:
+    """This test's node: records everything the simulator publishes, sends commands."""
+
+    def __init__(self, context: Context) -> None:
+        self.node = Node('neighbor_sim_test_observer', context=context)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(self.node)
+        self.ranges: dict[str, list[tuple[float, Range]]] = {n: [] for n in NAMES}
+        self.poses: dict[str, list[tuple[float, PoseStamped]]] = {
+            n: [] for n in ('agent0',) + NAMES}
+        self.errors: list[float] = []
+        self.markers: list[MarkerArray] = []
+        for n in NAMES:
+            self.node.create_subscription(
+                Range, f'range/{n}', lambda m, n=n: self.ranges[n].append((time.monotonic(), m)),
+                qos_profile_sensor_data)
+        for n in self.poses:
+            self.node.create_subscription(
+                PoseStamped, f'truth/{n}',
+                lambda m, n=n: self.poses[n].append((time.monotonic(), m)), 10)
+        self.node.create_subscription(Float64, 'truth/range_error',
+                                      lambda m: self.errors.append(m.data), 10)
+        self.node.create_subscription(MarkerArray, 'truth/markers', self.markers.append, 10)
+        self.cmd = self.node.create_publisher(Twist, 'cmd_vel', 10)
+        self.cmd_stamped = self.node.create_publisher(TwistStamped, 'cmd_vel_stamped', 10)
+
+    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
+        """Spin until ``predicate()`` holds or ``timeout`` s passed; return it."""
+        end = time.monotonic() + timeout
+        while time.monotonic() < end:
+            self.executor.spin_once(timeout_sec=0.02)
+            if predicate():
+                return True
+        return predicate()
+
+    def spin_for(self, seconds: float) -> None:
+        """Spin for ``seconds``."""
+        self.spin_until(lambda: False, seconds)
+
+    def agent0(self) -> PoseStamped:
+        """The latest pose of agent 0."""
+        return self.poses['agent0'][-1][1]
+
+    def close(self) -> None:
+        """Destroy the observer node."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+
+
+@pytest.fixture(scope='module')
+def sim(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Observer]:
+    """A real neighbor_sim process and this test's observer on a private context."""
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    context = Context()
+    rclpy.init(args=[], context=context, domain_id=DOMAIN_ID)
+    log = tmp_path_factory.mktemp('neighbor_sim') / 'neighbor_sim.log'
+    distances = '[' + ', '.join(repr(float(d)) for d in DESIRED) + ']'
+    argv = [sys.executable, '-m', 'formation_keeper.nodes.neighbor_sim', '--ros-args',
+            '--params-file', str(CONFIG), '-p', f'desired_distances:={distances}']
+    with open(log, 'w') as out:
+        proc = subprocess.Popen(argv, env=_environment(), stdout=out, stderr=subprocess.STDOUT)
+        observer = Observer(context)
+        try:
+            assert observer.spin_until(
+                lambda: all(observer.ranges[n] for n in NAMES) and all(observer.poses.values())
+                and observer.errors, DISCOVERY_TIMEOUT), log.read_text()
+            yield observer
+        finally:
+            observer.close()
+            rclpy.try_shutdown(context=context)
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=10)
+    assert code == 0, log.read_text()
+
+
+def test_ranges_on_every_link_at_range_rate(sim: Observer) -> None:
+    """About range_rate samples per second per link, REP 117 fields, near the true range."""
+    start = time.monotonic()
+    window = 2.0
+    sim.spin_for(window + 0.1)
+    for name in NAMES:
+        got = [m for t, m in sim.ranges[name] if start <= t < start + window]
+        assert abs(len(got) / window - RANGE_RATE) <= 0.15 * RANGE_RATE, (name, len(got))
+        m = got[-1]
+        assert m.radiation_type == conv.UWB_RADIATION_TYPE
+        assert m.field_of_view == 0.0
+        assert (m.min_range, m.max_range) == pytest.approx((0.05, 200.0))
+        assert m.variance == pytest.approx(NOISE_STD ** 2)
+        stamps = [conv.time_to_seconds(g.header.stamp) for g in got]
+        assert all(b > a for a, b in zip(stamps, stamps[1:]))     # in order, distinct
+    # Values agree with the truth poses (noise 5 cm).
+    a0 = _xy(sim.agent0())
+    for name in NAMES:
+        true = float(np.linalg.norm(_xy(sim.poses[name][-1][1]) - a0))
+        measured = np.array([m.range for _, m in sim.ranges[name][-25:]])
+        assert abs(float(np.median(measured)) - true) < 0.1, name
+    # The range error matches its definition.
+    err = math.sqrt(sum((float(np.linalg.norm(_xy(sim.poses[n][-1][1]) - a0)) - d) ** 2
+                        for n, d in zip(NAMES, DESIRED)))
+    assert sim.errors[-1] == pytest.approx(err, abs=0.05)
+
+
+def test_truth_poses_and_markers(sim: Observer) -> None:
+    """Poses at about 20 Hz in the world frame; the formation moves at its velocity."""
+    start = time.monotonic()
+    sim.spin_for(1.0)
+    recent = [m for t, m in sim.poses['n1'] if t >= start]
+    assert 14 <= len(recent) <= 26
+    assert recent[-1].header.frame_id == 'world'
+    dt = conv.time_to_seconds(recent[-1].header.stamp) - conv.time_to_seconds(
+        recent[0].header.stamp)
+    moved = _xy(recent[-1]) - _xy(recent[0])
+    assert moved == pytest.approx(VELOCITY * dt, abs=1e-6)
+    yaw = 2.0 * math.atan2(sim.agent0().pose.orientation.z, sim.agent0().pose.orientation.w)
+    assert yaw == pytest.approx(HEADING)
+    assert sim.markers, 'no truth/markers'
+    assert len(sim.markers[-1].markers) == len(NAMES) + 2     # spheres + one line list
+
+
+def test_integrates_cmd_vel_in_agent0_frame(sim: Observer) -> None:
+    """Twist and TwistStamped move agent 0 along R(heading) u; the watchdog stops it."""
+    def drive(velocity: tuple[float, float], stamped: bool, seconds: float) -> np.ndarray:
+        assert sim.spin_until(lambda: sim.poses['agent0'], 1.0)
+        sim.spin_for(0.7)                       # previous command expired, agent at rest
+        before = _xy(sim.agent0())
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            twist = Twist()
+            twist.linear.x, twist.linear.y = velocity
+            if stamped:
+                sim.cmd_stamped.publish(TwistStamped(twist=twist))
+            else:
+                sim.cmd.publish(twist)
+            sim.spin_for(0.05)
+        sim.spin_for(0.5 + 0.3)                 # the watchdog stops the agent
+        after = _xy(sim.agent0())
+        sim.spin_for(0.3)
+        assert _xy(sim.agent0()) == pytest.approx(after, abs=1e-9)   # at rest again
+        return after - before
+
+    for velocity, stamped in (((1.0, 0.0), False), ((0.0, 0.5), True)):
+        moved = drive(velocity, stamped, 1.0)
+        expected_dir = rotation(HEADING) @ np.array(velocity)
+        expected = expected_dir * 1.5           # 1 s of commands + 0.5 s watchdog hold
+        cos = float(moved @ expected_dir) / (np.linalg.norm(moved) * np.linalg.norm(
+            expected_dir))
+        assert cos > math.cos(math.radians(2.0)), (moved, expected)
+        assert np.linalg.norm(moved) == pytest.approx(np.linalg.norm(expected), rel=0.15)

@@ -1,0 +1,133 @@
+"""
+System tests: the launcher's processes (simulator, supervisor, recorder) on the default scenario.
+
+The launcher runs as a subprocess (``python -m formation_keeper.launcher``) in a domain of these
+tests' own (``FK_TEST_DOMAIN_ID_SYSTEM``, else the first unused of 33, 36, 39, 42) with
+localhost discovery; it prints the truth-based range error, which is what these tests read.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+import re
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from formation_keeper.launcher import pick_domain_from  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config' / 'default.yaml'
+# The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
+# machine uses (another run of the suite may be going on).
+DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_SYSTEM'
+DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((33, 36, 39, 42)))
+HAVE_RECORDER = (REPO / 'formation_keeper' / 'nodes' / 'recorder.py').exists()
+CONVERGED = 0.1        # m, truth range error
+FINAL = re.compile(r'\[launcher\] final range error ([0-9.eE+-]+) m')
+
+
+def _environment() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
+    return env
+
+
+def _launcher_argv(duration: float, bag: Path | None, *extra: str) -> list[str]:
+    argv = [sys.executable, '-m', 'formation_keeper.launcher', str(CONFIG),
+            '--duration', str(duration), '--domain-id', str(DOMAIN_ID), *extra]
+    if bag is None:
+        argv.append('--no-record')
+    else:
+        argv += ['--bag', str(bag)]
+    return argv
+
+
+def _bag(tmp_path: Path) -> Path | None:
+    return tmp_path / 'bag' if HAVE_RECORDER else None
+
+
+def _check_bag(bag: Path | None) -> None:
+    if bag is None:
+        return
+    metadata = bag / 'metadata.yaml'
+    assert metadata.exists(), 'the bag was not closed'
+    text = metadata.read_text()
+    for topic in ('/cmd_vel', '/truth/range_error', '/range/n1', '/diagnostics'):
+        assert topic in text, topic
+
+
+def _stopped_cleanly(output: str, bag: Path | None) -> None:
+    names = ['supervisor', 'neighbor_sim'] + (['recorder'] if bag is not None else [])
+    for name in names:
+        assert f'[launcher] {name} stopped (exit code 0)' in output, output[-3000:]
+    assert 'FAILED' not in output, output[-3000:]
+    assert 'Traceback' not in output, output[-3000:]
+
+
+def test_launch_converges_and_records(tmp_path: Path) -> None:
+    """Default scenario, 1x: the truth range error ends below 0.1 m; the bag is closed."""
+    bag = _bag(tmp_path)
+    proc = subprocess.run(_launcher_argv(30.0, bag), env=_environment(), capture_output=True,
+                          text=True, timeout=90)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-3000:]
+    match = FINAL.search(output)
+    assert match, output[-3000:]
+    assert float(match.group(1)) < CONVERGED, output[-3000:]
+    _stopped_cleanly(output, bag)
+    _check_bag(bag)
+    if bag is None:
+        pytest.skip('converged, but recording not checked: formation_keeper/nodes/recorder.py '
+                    'does not exist yet (ran with --no-record)')
+
+
+def test_launcher_stops_cleanly_on_sigint(tmp_path: Path) -> None:
+    """SIGINT to the launcher mid-run: every node stops, the bag is closed, exit code 0."""
+    bag = _bag(tmp_path)
+    log = tmp_path / 'launcher.log'
+    with open(log, 'w') as out:
+        proc = subprocess.Popen(_launcher_argv(120.0, bag), env=_environment(), stdout=out,
+                                stderr=subprocess.STDOUT)
+        try:
+            end = time.monotonic() + 30.0
+            while time.monotonic() < end and proc.poll() is None:
+                text = log.read_text()
+                if '[launcher] simulation running' in text and 'control running' in text:
+                    break
+                time.sleep(0.1)
+            assert proc.poll() is None, log.read_text()[-3000:]
+            time.sleep(2.0)
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    output = log.read_text()
+    assert code == 0, output[-3000:]
+    assert '[launcher] stopped by SIGINT' in output
+    _stopped_cleanly(output, bag)
+    _check_bag(bag)
+
+
+def test_launch_in_sim_time(tmp_path: Path) -> None:
+    """time_scale 4: /clock from the simulator, use_sim_time elsewhere; still converges."""
+    proc = subprocess.run(_launcher_argv(40.0, None, '--time-scale', '4'), env=_environment(),
+                          capture_output=True, text=True, timeout=60)
+    output = proc.stdout + proc.stderr
+    assert proc.returncode == 0, output[-3000:]
+    assert 'use_sim_time:=true' in output and 'publish_clock:=true' in output
+    match = FINAL.search(output)
+    assert match, output[-3000:]
+    assert float(match.group(1)) < CONVERGED, output[-3000:]
+    _stopped_cleanly(output, None)
