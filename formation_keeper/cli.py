@@ -90,8 +90,17 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 def cmd_params(args: argparse.Namespace) -> int:
     """Print the parameter tables (Markdown) that the README carries."""
     from formation_keeper.core.config import NEIGHBOR_SIM_NODE_PARAMETERS, SUPERVISOR_PARAMETERS
-    tables = {'supervisor': SUPERVISOR_PARAMETERS, 'neighbor_sim': NEIGHBOR_SIM_NODE_PARAMETERS}
-    print(parameter_table(tables[args.node]))
+    if args.node == 'supervisor':
+        specs = SUPERVISOR_PARAMETERS
+        try:  # the node's own parameters need the ROS message packages
+            from formation_keeper.nodes.supervisor import ALL_PARAMETERS
+            specs = ALL_PARAMETERS
+        except ImportError:
+            print('(rclpy not importable: the node-only parameters are not listed)',
+                  file=sys.stderr)
+    else:
+        specs = NEIGHBOR_SIM_NODE_PARAMETERS
+    print(parameter_table(specs))
     return 0
 
 
