@@ -3,15 +3,19 @@
 Measure the recorder's throughput: the highest message rate it records with zero drops.
 
 For each message size a publisher in this process (rclpy, private context, reliable QoS,
-``std_msgs/String`` of that many bytes) publishes at a rate that doubles at every step, to a
-real ``recorder`` process recording that one topic; after each step the recorder is stopped
-with SIGINT and its bag read back.  The ladder stops at the first step that loses messages or
-that the publisher itself cannot keep up with (then the figure is a lower bound, marked ``>=``).
+``std_msgs/String`` of that many bytes) publishes at a rate that grows by ``--factor`` at every
+step, to a real ``recorder`` process recording that one topic; after each step the recorder is
+stopped with SIGINT and its bag read back.  The ladder stops at the first step that loses
+messages or that the publisher itself cannot keep up with (then the figure is a lower bound,
+marked ``>=``).
 
 Usage::
 
     python benchmarks/bench_recorder.py [--sizes 64 1024 16384 262144] [--seconds 2]
-        [--json results.json]
+        [--factor 1.5] [--first-rate 500] [--json results.json]
+
+The publisher shares the machine with the recorder, so on a small machine the figures include
+its cost too.
 
 Discovery stays on this machine (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in domain
 ``--domain-id`` (default 85).
@@ -34,8 +38,10 @@ import time
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-#: First rate of the ladder, in messages per second; each step doubles it.
+#: First rate of the ladder, in messages per second.
 FIRST_RATE = 500
+#: Default factor between the rates of successive steps.
+DEFAULT_FACTOR = 1.5
 #: Highest rate tried, in messages per second.
 MAX_RATE = 128_000
 #: Highest payload bandwidth tried, in bytes per second (keeps big messages in reach).
@@ -55,6 +61,7 @@ class Step:
     written: int
     publish_rate: float
     bag_bytes: int
+    recorder_cpu_us_per_message: float
 
     @property
     def dropped(self) -> int:
@@ -82,6 +89,15 @@ def _environment(domain_id: int) -> dict[str, str]:
     return env
 
 
+def _cpu_seconds(pid: int) -> float:
+    """Return the user + system CPU time of a process (Linux ``/proc``; 0 elsewhere)."""
+    try:
+        fields = Path(f'/proc/{pid}/stat').read_text().rsplit(')', 1)[1].split()
+    except OSError:
+        return 0.0
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
 def _run_step(node, size: int, rate: float, seconds: float, workdir: Path,
               domain_id: int) -> Step:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
@@ -106,6 +122,7 @@ def _run_step(node, size: int, rate: float, seconds: float, workdir: Path,
             if time.monotonic() > deadline or recorder.poll() is not None:
                 raise RuntimeError(f'recorder did not subscribe to {topic}; see {log.name}')
             time.sleep(0.05)
+        cpu_before = _cpu_seconds(recorder.pid)
         payload = bytes(serialize_message(String(data='x' * max(size - 9, 0))))
         total = int(rate * seconds)
         sent = 0
@@ -120,6 +137,7 @@ def _run_step(node, size: int, rate: float, seconds: float, workdir: Path,
         elapsed = time.perf_counter() - start
         publisher.wait_for_all_acked()
         time.sleep(0.5)
+        cpu = _cpu_seconds(recorder.pid) - cpu_before
         recorder.send_signal(signal.SIGINT)
         recorder.wait(30)
         node.destroy_publisher(publisher)
@@ -131,17 +149,19 @@ def _run_step(node, size: int, rate: float, seconds: float, workdir: Path,
             recorder.kill()
             recorder.wait()
         log.close()
-    return Step(rate, total, written, total / elapsed, bag_bytes)
+    return Step(rate, total, written, total / elapsed, bag_bytes, cpu / max(written, 1) * 1e6)
 
 
-def _measure_size(node, size: int, seconds: float, workdir: Path, domain_id: int) -> SizeResult:
+def _measure_size(node, size: int, seconds: float, factor: float, first_rate: float,
+                  workdir: Path, domain_id: int) -> SizeResult:
     result = SizeResult(size)
-    rate = float(FIRST_RATE)
+    rate = first_rate
     while rate <= MAX_RATE and rate * size <= MAX_BANDWIDTH:
         step = _run_step(node, size, rate, seconds, workdir, domain_id)
         result.steps.append(step)
         print(f'  {size:>8} B  target {rate:>8.0f}/s  published {step.publish_rate:>8.0f}/s  '
-              f'written {step.written}/{step.published}  dropped {step.dropped}', flush=True)
+              f'written {step.written}/{step.published}  dropped {step.dropped}  '
+              f'recorder CPU {step.recorder_cpu_us_per_message:.0f} us/message', flush=True)
         if step.dropped:
             break
         result.max_rate = step.publish_rate
@@ -149,7 +169,7 @@ def _measure_size(node, size: int, seconds: float, workdir: Path, domain_id: int
         if step.publish_rate < PUBLISHER_MARGIN * rate:
             result.publisher_limited = True
             break
-        rate *= 2
+        rate = round(rate * factor, -2)
     else:
         result.publisher_limited = True
     return result
@@ -161,6 +181,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--sizes', type=int, nargs='+', default=[64, 1024, 16384, 262144],
                         help='message sizes in bytes')
     parser.add_argument('--seconds', type=float, default=2.0, help='duration of each step')
+    parser.add_argument('--factor', type=float, default=DEFAULT_FACTOR,
+                        help='ratio between the rates of successive steps (> 1)')
+    parser.add_argument('--first-rate', type=float, default=FIRST_RATE,
+                        help='rate of the first step, messages per second')
     parser.add_argument('--domain-id', type=int, default=85, help='ROS_DOMAIN_ID to use')
     parser.add_argument('--json', type=Path, help='write the results to this JSON file')
     args = parser.parse_args(argv)
@@ -180,8 +204,8 @@ def main(argv: list[str] | None = None) -> int:
     try:
         with tempfile.TemporaryDirectory(prefix='fk_bench_') as workdir:
             for size in args.sizes:
-                results.append(_measure_size(node, size, args.seconds, Path(workdir),
-                                             args.domain_id))
+                results.append(_measure_size(node, size, args.seconds, args.factor,
+                                             args.first_rate, Path(workdir), args.domain_id))
     finally:
         node.destroy_node()
         rclpy.shutdown(context=context)

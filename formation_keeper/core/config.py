@@ -424,7 +424,7 @@ _SIM_NODE_EXTRA: tuple[ParameterSpec, ...] = (
     _spec('range_max', DOUBLE, 200.0, 'm', 'max_range written into each Range message.',
           0.0, 1e5),
     _spec('desired_distances', DOUBLE_ARRAY, [], 'm',
-          'For truth/range_error only (the launcher passes the supervisor\'s); empty = not '
+          "For truth/range_error only (the launcher passes the supervisor's); empty = not "
           'published.'),
 )
 NEIGHBOR_SIM_NODE_PARAMETERS = SCENARIO_PARAMETERS + _SIM_NODE_EXTRA

@@ -1,0 +1,355 @@
+"""
+The ``recorder`` node: record topics into a rosbag2-compatible MCAP bag, like ``ros2 bag record``.
+
+Run ``ros2 run formation_keeper recorder --ros-args -p bag_path:=runs/run1`` (or
+``python -m formation_keeper.nodes.recorder --ros-args ...``).  With an empty ``topics`` list it
+records every topic it discovers, re-scanning the graph every second so that late topics are
+picked up (hidden topics and topics only this node publishes are skipped).  Each topic gets a
+raw subscription whose QoS can receive from all its publishers (reliable only if every
+publisher is reliable, transient local only if every publisher is), and the bag stores the
+publishers' offered QoS and type hash.  The file is flushed every ``flush_period`` seconds so a
+SIGKILL loses about a second at most (``formation-keeper salvage`` repairs such a bag); SIGINT
+or SIGTERM close the bag and write ``metadata.yaml``.  Counts of received, written and dropped
+messages per topic go to ``/diagnostics`` once a second and to the log at the end.
+
+Limits: the subscription QoS is chosen when a topic is first seen, so a publisher that appears
+later with a stricter offer is matched only if compatible; on a topic that other nodes also
+publish (``/diagnostics``, ``/rosout``) this node's own messages are recorded too.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+import functools
+import re
+import sys
+from typing import Any
+
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
+import rclpy
+from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
+from rclpy.exceptions import (
+    InvalidParameterTypeException,
+    InvalidParameterValueException,
+    InvalidTopicNameException,
+    ParameterUninitializedException,
+)
+from rclpy.executors import ExternalShutdownException
+from rclpy.logging import get_logger
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.topic_endpoint_info import TopicEndpointInfo
+
+from formation_keeper.bag.play import qos_from_rclpy, qos_to_rclpy
+from formation_keeper.bag.reader import message_class
+from formation_keeper.bag.writer import (
+    adapt_request_to_offers,
+    BagWriter,
+    DEFAULT_CHUNK_SIZE,
+    DEFAULT_FLUSH_PERIOD,
+    QosProfile,
+)
+from formation_keeper.core.errors import ConfigError, FormationKeeperError
+
+#: Period of the graph re-scan that picks up late topics, in seconds (``ros2 bag record -a``).
+DISCOVERY_PERIOD = 1.0
+#: Period of the ``/diagnostics`` status, in seconds.
+DIAGNOSTICS_PERIOD = 1.0
+#: Default subscription history depth; deeper than rosbag2's 10 to absorb executor hiccups.
+DEFAULT_QUEUE_DEPTH = 100
+#: Messages taken per callback before returning to the executor (fairness between topics).
+DRAIN_BATCH = 100
+#: Largest chunk size accepted, in bytes.
+MAX_CHUNK_SIZE = 1 << 30
+
+
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The recorder's parameters, validated."""
+
+    bag_path: str
+    topics: tuple[str, ...]
+    chunk_size: int
+    flush_period: float
+    max_bag_size: int
+    max_bag_duration: float
+    exclude_regex: re.Pattern[str] | None
+    queue_depth: int
+
+    def wants(self, topic: str) -> bool:
+        """Return whether `topic` (fully qualified) should be recorded."""
+        if self.exclude_regex is not None and self.exclude_regex.search(topic):
+            return False
+        if self.topics:
+            return topic in self.topics
+        return not any(part.startswith('_') for part in topic.split('/'))
+
+
+@dataclass
+class TopicCounts:
+    """
+    Books of one recorded topic.
+
+    ``dropped`` counts the messages the middleware reported lost (the subscription's
+    message-lost event) plus those that could not be written: a lower bound, since a reliable
+    publisher whose history overflows never reports what it overwrote.
+    """
+
+    received: int = 0
+    written: int = 0
+    dropped: int = 0
+
+    def as_text(self) -> str:
+        """Return ``received/written/dropped`` counts for logs and diagnostics."""
+        return f'received {self.received}, written {self.written}, dropped {self.dropped}'
+
+
+def _descriptor(description: str, **ranges: Any) -> ParameterDescriptor:
+    return ParameterDescriptor(description=description, read_only=True, **ranges)
+
+
+def _int_range(low: int, high: int) -> dict[str, list[IntegerRange]]:
+    return {'integer_range': [IntegerRange(from_value=low, to_value=high, step=0)]}
+
+
+def _float_range(low: float, high: float) -> dict[str, list[FloatingPointRange]]:
+    return {'floating_point_range': [FloatingPointRange(from_value=low, to_value=high, step=0.0)]}
+
+
+class Recorder(Node):
+    """Record topics to a bag; see the module docstring."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__('recorder', **kwargs)
+        self.config = self._read_parameters()
+        try:
+            self._writer = BagWriter(
+                self.config.bag_path, chunk_size=self.config.chunk_size,
+                flush_period=self.config.flush_period, max_bag_size=self.config.max_bag_size,
+                max_bag_duration=self.config.max_bag_duration)
+        except FormationKeeperError as exc:
+            raise ConfigError('bag_path', str(exc)) from None
+        self._counts: dict[str, TopicCounts] = {}
+        self._recorded: dict[str, Any] = {}
+        self._skipped: set[str] = set()
+        self._dropped_reported = 0
+        self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        self.create_timer(DISCOVERY_PERIOD, self._discover)
+        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        if self.config.flush_period > 0:
+            self.create_timer(self.config.flush_period, self._writer.flush_if_due)
+        what = ', '.join(self.config.topics) if self.config.topics else 'all topics'
+        self.get_logger().info(f'recording {what} to {self._writer.path}')
+        self._discover()
+
+    # ---- parameters ----------------------------------------------------------------------
+
+    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
+        try:
+            self.declare_parameter(name, default, descriptor)
+            return self.get_parameter(name).value
+        except ParameterUninitializedException:
+            return None
+        except InvalidParameterTypeException as exc:
+            hint = ' (write a decimal point, e.g. 1.0)' if isinstance(default, float) else ''
+            raise ConfigError(name, str(exc).rsplit(': ', 1)[0] + hint) from None
+        except InvalidParameterValueException as exc:
+            raise ConfigError(name, str(exc).rsplit(': ', 1)[0]) from None
+
+    def _read_parameters(self) -> RecorderConfig:
+        bag_path = self._declare('bag_path', '', _descriptor(
+            'Bag directory to create (required; an existing path is refused).'))
+        topics = self._declare('topics', Parameter.Type.STRING_ARRAY, _descriptor(
+            'Topics to record; empty records every discovered topic (re-scanned every '
+            'second).')) or []
+        chunk_size = self._declare('chunk_size', DEFAULT_CHUNK_SIZE, _descriptor(
+            'MCAP chunk size in bytes.', **_int_range(1, MAX_CHUNK_SIZE)))
+        flush_period = self._declare('flush_period', DEFAULT_FLUSH_PERIOD, _descriptor(
+            'Seconds between flushes of the bag file; bounds the loss on a crash (0: every '
+            'message).', **_float_range(0.0, 60.0)))
+        max_bag_size = self._declare('max_bag_size', 0, _descriptor(
+            'Split to a new .mcap file at this many bytes (0: no split).',
+            **_int_range(0, 2**63 - 1)))
+        max_bag_duration = self._declare('max_bag_duration', 0.0, _descriptor(
+            'Split to a new .mcap file after this many seconds (0: no split).',
+            **_float_range(0.0, 1e9)))
+        exclude = self._declare('exclude_regex', '', _descriptor(
+            'Regular expression (Python syntax, searched) of topics not to record.'))
+        queue_depth = self._declare('queue_depth', DEFAULT_QUEUE_DEPTH, _descriptor(
+            'History depth of each subscription.', **_int_range(1, 100_000)))
+
+        if not bag_path:
+            raise ConfigError('bag_path', 'is required: pass -p bag_path:=<new bag directory>')
+        try:
+            resolved = tuple(self.resolve_topic_name(t) for t in topics)
+        except InvalidTopicNameException as exc:
+            raise ConfigError('topics', f'invalid topic name: {exc}') from None
+        try:
+            pattern = re.compile(exclude) if exclude else None
+        except re.error as exc:
+            raise ConfigError('exclude_regex',
+                              f'{exclude!r} is not a valid regex: {exc}') from None
+        return RecorderConfig(bag_path=bag_path, topics=resolved, chunk_size=chunk_size,
+                              flush_period=flush_period, max_bag_size=max_bag_size,
+                              max_bag_duration=max_bag_duration, exclude_regex=pattern,
+                              queue_depth=queue_depth)
+
+    # ---- discovery -----------------------------------------------------------------------
+
+    def _is_own(self, endpoint: TopicEndpointInfo) -> bool:
+        return (endpoint.node_name == self.get_name()
+                and endpoint.node_namespace == self.get_namespace())
+
+    def _discover(self) -> None:
+        for topic, types in self.get_topic_names_and_types():
+            if topic in self._recorded or topic in self._skipped:
+                continue
+            if not self.config.wants(topic):
+                continue
+            publishers = [p for p in self.get_publishers_info_by_topic(topic)
+                          if not self._is_own(p)]
+            if not publishers:
+                continue  # only this node (or nobody yet) publishes it
+            if len(types) != 1:
+                self._skip(topic, f'it has several types ({", ".join(types)})')
+                continue
+            self._subscribe(topic, types[0], publishers)
+
+    def _skip(self, topic: str, reason: str) -> None:
+        self._skipped.add(topic)
+        self.get_logger().warning(f'not recording {topic}: {reason}')
+
+    def _subscribe(self, topic: str, msg_type: str, publishers: list[TopicEndpointInfo]) -> None:
+        try:
+            msg_class = message_class(msg_type)
+        except FormationKeeperError as exc:
+            self._skip(topic, str(exc))
+            return
+        offers = [qos_from_rclpy(p.qos_profile) for p in publishers]
+        request = adapt_request_to_offers(offers, depth=self.config.queue_depth)
+        self._warn_mixed_offers(topic, offers)
+        type_hash = str(publishers[0].topic_type_hash)
+        try:
+            self._writer.add_topic(topic, msg_type, offered_qos_profiles=offers,
+                                   type_description_hash='' if type_hash == 'INVALID'
+                                   else type_hash)
+        except FormationKeeperError as exc:
+            self._skip(topic, str(exc))
+            return
+        self._counts[topic] = TopicCounts()
+        callback = functools.partial(self._on_message, topic)
+        events = SubscriptionEventCallbacks(
+            message_lost=functools.partial(self._on_message_lost, topic))
+        try:
+            subscription = self.create_subscription(
+                msg_class, topic, callback, qos_to_rclpy(request), raw=True,
+                event_callbacks=events)
+        except UnsupportedEventTypeError:
+            subscription = self.create_subscription(
+                msg_class, topic, callback, qos_to_rclpy(request), raw=True)
+        self._recorded[topic] = subscription
+        self.get_logger().info(
+            f'subscribed to {topic} [{msg_type}] ({request.reliability}, {request.durability}, '
+            f'{len(publishers)} publisher(s))')
+
+    def _warn_mixed_offers(self, topic: str, offers: list[QosProfile]) -> None:
+        reliable = [o.reliability == 'reliable' for o in offers]
+        latched = [o.durability == 'transient_local' for o in offers]
+        if any(reliable) and not all(reliable):
+            self.get_logger().warning(
+                f'{topic}: some publishers are reliable, some not; subscribing best effort')
+        if any(latched) and not all(latched):
+            self.get_logger().warning(
+                f'{topic}: some publishers are transient local, some not; subscribing volatile')
+
+    # ---- messages ------------------------------------------------------------------------
+
+    def _on_message(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        self._record(topic, data, info)
+        # Drain what else is queued on this subscription without a trip through the executor.
+        subscription = self._recorded[topic]
+        for _ in range(DRAIN_BATCH):
+            with subscription.handle:
+                taken = subscription.handle.take_message(subscription.msg_type, True)
+            if taken is None:
+                break
+            self._record(topic, taken[0], taken[1])
+
+    def _record(self, topic: str, data: bytes, info: dict[str, Any]) -> None:
+        counts = self._counts[topic]
+        counts.received += 1
+        log_time = self.get_clock().now().nanoseconds
+        try:
+            self._writer.write(topic, data, log_time, info.get('source_timestamp') or log_time,
+                               info.get('publication_sequence_number') or 0)
+        except (FormationKeeperError, OSError) as exc:
+            counts.dropped += 1
+            self.get_logger().error(f'cannot write {topic}: {exc}', throttle_duration_sec=5.0)
+        else:
+            counts.written += 1
+
+    def _on_message_lost(self, topic: str, event: Any) -> None:
+        self._counts[topic].dropped += int(event.total_count_change)
+
+    # ---- status --------------------------------------------------------------------------
+
+    def _publish_diagnostics(self) -> None:
+        dropped = sum(c.dropped for c in self._counts.values())
+        if dropped > self._dropped_reported:
+            self.get_logger().warning(
+                f'{dropped - self._dropped_reported} messages dropped in the last second(s)')
+            self._dropped_reported = dropped
+        written = sum(c.written for c in self._counts.values())
+        status = DiagnosticStatus(
+            level=DiagnosticStatus.WARN if dropped else DiagnosticStatus.OK,
+            name=f'{self.get_name()}: recording',
+            message=(f'{len(self._counts)} topics, {written} messages written, '
+                     f'{dropped} dropped'),
+            hardware_id='',
+            values=[KeyValue(key='bag_path', value=str(self._writer.path)),
+                    KeyValue(key='bytes_written', value=str(self._writer.bytes_written)),
+                    KeyValue(key='files', value=str(len(self._writer.files)))]
+            + [KeyValue(key=topic, value=counts.as_text())
+               for topic, counts in sorted(self._counts.items())],
+        )
+        array = DiagnosticArray(status=[status])
+        array.header.stamp = self.get_clock().now().to_msg()
+        self._diagnostics.publish(array)
+
+    def close(self) -> None:
+        """Close the bag (writes ``metadata.yaml``) and log the counts per topic."""
+        if self._writer.closed:
+            return
+        self._writer.close()
+        # After SIGINT the context is already shut down and /rosout is gone: log locally then.
+        logger = (self.get_logger() if self.context.ok()
+                  else get_logger(f'{self.get_logger().name}.bag'))
+        for topic, counts in sorted(self._counts.items()):
+            logger.info(f'{topic}: {counts.as_text()}')
+        logger.info(f'closed {self._writer.path}: {self._writer.message_count} messages in '
+                    f'{len(self._writer.files)} file(s)')
+
+
+def main(args: list[str] | None = None) -> int:
+    """Run the recorder until SIGINT/SIGTERM; return the process exit code."""
+    rclpy.init(args=args)
+    recorder: Recorder | None = None
+    try:
+        recorder = Recorder()
+        rclpy.spin(recorder)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except FormationKeeperError as exc:
+        get_logger('recorder').error(str(exc))
+        return 1
+    finally:
+        if recorder is not None:
+            recorder.close()
+            recorder.destroy_node()
+        rclpy.try_shutdown()
+    return 0
+
+
+if __name__ == '__main__':
+    sys.exit(main())

@@ -1,0 +1,129 @@
+"""
+A recorded launcher run through the bag tools: replay reproduces it, analyze measures it, and
+bad inputs get one clear line and a non-zero exit.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+import subprocess
+import sys
+
+import pytest
+
+pytest.importorskip('rclpy')
+
+from formation_keeper.launcher import pick_domain_from  # noqa: E402
+
+REPO = Path(__file__).resolve().parents[1]
+CONFIG = REPO / 'config' / 'default.yaml'
+DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_BAGTOOLS') or pick_domain_from((44, 47, 50)))
+
+
+def _env() -> dict[str, str]:
+    env = dict(os.environ)
+    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
+               PYTHONUNBUFFERED='1')
+    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
+    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
+    return env
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([sys.executable, '-m', 'formation_keeper', *args], cwd=REPO,
+                          env=_env(), capture_output=True, text=True, timeout=timeout)
+
+
+@pytest.fixture(scope='module')
+def recorded_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A bag of a 25 s launcher run of the default scenario."""
+    bag = tmp_path_factory.mktemp('run') / 'bag'
+    proc = _cli('launch', str(CONFIG), '--duration', '25', '--bag', str(bag),
+                '--domain-id', str(DOMAIN_ID), timeout=120)
+    assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
+    assert (bag / 'metadata.yaml').exists()
+    return bag
+
+
+def test_replay_with_recorded_parameters_reproduces_the_commands(recorded_bag: Path,
+                                                                 tmp_path: Path) -> None:
+    """The determinism check: same inputs, same parameters, the very same commands."""
+    proc = _cli('replay', str(recorded_bag), '--out', str(tmp_path))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((tmp_path / 'replay.json').read_text())
+    assert summary['source'] == 'input_log'
+    assert summary['parameters'] == 'recorded'
+    assert summary['reproducible'] and summary['reproduced'], summary
+    assert summary['ticks'] > 20 * 50
+    assert summary['max_command_difference_mps'] == 0.0
+    header = (tmp_path / 'replay.csv').read_text().splitlines()[0].split(',')
+    assert {'t', 'vx', 'recorded_vx', 'monitor_signal', 'ghat_0', 'e_0', 'e_hat_0'} <= set(header)
+    assert (tmp_path / 'replay.png').stat().st_size > 10_000
+
+
+def test_replay_with_other_parameters_shows_what_they_would_command(recorded_bag: Path,
+                                                                    tmp_path: Path) -> None:
+    """Other parameters: a different command history, no claim of reproduction."""
+    params = tmp_path / 'slow.yaml'
+    params.write_text(CONFIG.read_text().replace('max_speed: 2.0', 'max_speed: 0.5'))
+    proc = _cli('replay', str(recorded_bag), '--params', str(params), '--out', str(tmp_path))
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    summary = json.loads((tmp_path / 'replay.json').read_text())
+    assert summary['parameters'] == str(params)
+    assert summary['max_command_difference_mps'] > 0.1
+
+
+def test_analyze_measures_the_run_from_truth(recorded_bag: Path, tmp_path: Path) -> None:
+    """metrics.json with the simulate keys from truth poses, and the plot."""
+    proc = _cli('analyze', str(recorded_bag), '--out', str(tmp_path), '--threshold', '0.1')
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    metrics = json.loads((tmp_path / 'metrics.json').read_text())
+    assert metrics['metrics_source'] == 'truth'
+    assert metrics['final_range_error_m'] < 0.1
+    assert metrics['initial_range_error_m'] > 5.0
+    assert metrics['switches'] > 0
+    assert (tmp_path / 'analysis.png').stat().st_size > 20_000
+
+
+def test_rosbags_reads_the_input_log(recorded_bag: Path) -> None:
+    """The independent reader sees the supervisor's topics with their types."""
+    from rosbags.rosbag2 import Reader
+    with Reader(recorded_bag) as reader:
+        types = {c.topic: c.msgtype for c in reader.connections}
+    assert types['/supervisor/inputs'] == 'std_msgs/msg/Float64MultiArray'
+    assert types['/supervisor/config'] == 'std_msgs/msg/String'
+    assert types['/cmd_vel'] == 'geometry_msgs/msg/Twist'
+
+
+@pytest.mark.parametrize('command', ['replay', 'analyze', 'salvage', 'play'])
+def test_missing_path_is_a_clear_error(command: str, tmp_path: Path) -> None:
+    """A missing bag: one line, exit 2, no traceback."""
+    extra = ['--out', str(tmp_path / 'o')] if command in ('replay', 'analyze') else []
+    proc = _cli(command, str(tmp_path / 'nope'), *extra)
+    assert proc.returncode == 2, proc.stdout + proc.stderr
+    assert 'does not exist' in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_foreign_and_truncated_files_are_clear_errors(recorded_bag: Path,
+                                                      tmp_path: Path) -> None:
+    """Not MCAP, a cut MCAP, a bag without range topics: clear messages, exit 2."""
+    junk = tmp_path / 'junk.mcap'
+    junk.write_bytes(b'this is not a bag' * 10)
+    proc = _cli('analyze', str(junk), '--out', str(tmp_path / 'o'))
+    assert proc.returncode == 2 and 'Traceback' not in proc.stderr, proc.stderr
+    mcap = next(recorded_bag.glob('*.mcap'))
+    cut = tmp_path / 'cut.mcap'
+    cut.write_bytes(mcap.read_bytes()[: mcap.stat().st_size // 2])
+    proc = _cli('replay', str(cut), '--out', str(tmp_path / 'o'))
+    assert proc.returncode == 2 and 'salvage' in proc.stderr, proc.stderr
+    assert 'Traceback' not in proc.stderr
+    from formation_keeper.bag.writer import BagWriter
+    empty = tmp_path / 'no_ranges'
+    writer = BagWriter(empty)
+    writer.close()
+    params = tmp_path / 'p.yaml'
+    params.write_text(CONFIG.read_text())
+    proc = _cli('replay', str(empty), '--params', str(params), '--out', str(tmp_path / 'o'))
+    assert proc.returncode == 2 and 'no range topics' in proc.stderr, proc.stderr
