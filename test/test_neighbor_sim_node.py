@@ -156,12 +156,25 @@ def test_ranges_on_every_link_at_range_rate(sim: Observer) -> None:
         assert m.variance == pytest.approx(NOISE_STD ** 2)
         stamps = [conv.time_to_seconds(g.header.stamp) for g in got]
         assert all(b > a for a, b in zip(stamps, stamps[1:]))     # in order, distinct
-    # Values agree with the truth poses (noise 5 cm).
+    # Values agree with the truth poses (noise 5 cm), each compared with the truth at its own
+    # stamp: the formation moves, so ranges drift by centimetres within half a second.
     a0 = _xy(sim.agent0())
+
+    def track(poses: list) -> tuple[np.ndarray, np.ndarray]:
+        stamps = np.array([conv.time_to_seconds(p.header.stamp) for _, p in poses])
+        return stamps, np.array([_xy(p) for _, p in poses])
+
+    t0, xy0 = track(sim.poses['agent0'])
     for name in NAMES:
-        true = float(np.linalg.norm(_xy(sim.poses[name][-1][1]) - a0))
-        measured = np.array([m.range for _, m in sim.ranges[name][-25:]])
-        assert abs(float(np.median(measured)) - true) < 0.1, name
+        ti, xyi = track(sim.poses[name])
+        samples = sim.ranges[name][-25:]
+        ts = np.array([conv.time_to_seconds(m.header.stamp) for _, m in samples])
+        inside = (ts >= max(t0[0], ti[0])) & (ts <= min(t0[-1], ti[-1]))
+        assert np.count_nonzero(inside) >= 10, name
+        rel = np.column_stack([np.interp(ts, ti, xyi[:, k]) - np.interp(ts, t0, xy0[:, k])
+                               for k in range(2)])
+        residual = np.array([m.range for _, m in samples]) - np.linalg.norm(rel, axis=1)
+        assert abs(float(np.median(residual[inside]))) < 0.05, (name, residual)
     # The range error matches its definition.
     err = math.sqrt(sum((float(np.linalg.norm(_xy(sim.poses[n][-1][1]) - a0)) - d) ** 2
                         for n, d in zip(NAMES, DESIRED)))
