@@ -184,3 +184,17 @@ def test_supervisor_config_is_frozen() -> None:
     with pytest.raises(dataclasses.FrozenInstanceError):
         DEFAULT.supervisor.max_speed = 3.0  # type: ignore[misc]
     assert isinstance(DEFAULT.supervisor, SupervisorConfig)
+
+
+def test_gate_survives_bursts_of_samples_at_receipt_time() -> None:
+    """Two samples received microseconds apart (DDS batching) must not fling the tracker."""
+    rng = np.random.default_rng(1)
+    gate = RangeGate()
+    t = 0.0
+    gated = 0
+    for i in range(3000):
+        t += 0.02 if i % 7 else 0.00001  # every 7th sample arrives right after the previous
+        truth = 6.0 + 1.5 * math.sin(0.3 * t)
+        if gate.offer(t, truth + rng.normal(0, 0.05)) is None:
+            gated += 1
+    assert gated == 0

@@ -110,7 +110,8 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
         pset = build_parameter_set(cfg)
         uniq = np.unique(replayed.g_hat, axis=0)
         in_set = all(pset.in_cover(g.reshape(-1, 2)) for g in uniq)
-    metrics = run_metrics(t, err, switches, gated, in_set, threshold)
+    # Times in metrics.json count from the start of the run, as in simulate.
+    metrics = run_metrics(t - t[0], err, switches, gated, in_set, threshold)
     metrics['metrics_source'] = source
     metrics['bag'] = str(bag)
     if replayed is not None:

@@ -23,8 +23,13 @@ ALPHA = 0.5
 BETA = 0.1
 # Forgetting of the residual scale.
 SCALE_RATE = 0.05
-# Largest plausible rate of change of a range (m/s) trusted from the tracker.
-MAX_TRACKER_RATE = 50.0
+# Largest rate of change of a range (m/s) the tracker believes in.
+MAX_TRACKER_RATE = 10.0
+# Forgetting of the link's sample period, and its floor (s). The velocity gain uses this
+# period, not the gap to the previous sample: samples taken at receipt time arrive in bursts
+# (two within microseconds), and dividing a residual by such a gap would fling the tracker.
+PERIOD_RATE = 0.1
+MIN_PERIOD = 1e-3
 
 
 @dataclass
@@ -38,6 +43,7 @@ class RangeGate:
     enabled: bool = True
     value: float = math.nan
     velocity: float = 0.0
+    period: float = math.nan
     last_time: float = math.nan
     scale: float = 0.0
     accepted: int = 0
@@ -66,7 +72,9 @@ class RangeGate:
         if abs(residual) <= self.width(t):
             self.value = predicted + ALPHA * residual
             if dt > 0.0:
-                self.velocity += BETA * residual / dt
+                self.period = dt if math.isnan(self.period) else \
+                    self.period + PERIOD_RATE * (dt - self.period)
+                self.velocity += BETA * residual / max(self.period, MIN_PERIOD)
                 self.velocity = max(-MAX_TRACKER_RATE, min(MAX_TRACKER_RATE, self.velocity))
             self.scale += SCALE_RATE * (abs(residual) - self.scale)
             self.last_time = t
@@ -94,6 +102,7 @@ class RangeGate:
         """Forget the track (counters are kept)."""
         self.value = math.nan
         self.velocity = 0.0
+        self.period = math.nan
         self.last_time = math.nan
         self.scale = 0.0
         self._rejected.clear()
