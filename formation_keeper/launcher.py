@@ -360,15 +360,25 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     watch: _RangeErrorWatch | None = None
     failures: list[str] = []
     try:
-        # The recorder first, so the bag sees the run from its start.
-        for name in ('recorder', 'neighbor_sim', 'supervisor'):
-            if name in arguments:
-                argv = node_command(name) + arguments[name]
-                children[name] = LaunchedProcess.start(name, argv, env, out=out)
-                _say(f'started {name} (pid {children[name].pid}): {" ".join(argv)}', out)
         watch = _RangeErrorWatch(domain)
+        # The recorder first, and the supervisor only once the recorder takes the truth and the
+        # ranges, so that the bag holds the whole controlled run (analyze and replay need it).
+        names = scenario.supervisor.neighbor_names
+        for name in ('recorder', 'neighbor_sim', 'supervisor'):
+            if name not in arguments:
+                continue
+            if name == 'supervisor' and 'recorder' in children:
+                topics = ['/truth/agent0'] + [f'/range/{n}' for n in names]
+                if not _wait_for_subscribers(watch, topics, children, stop):
+                    failures.append('the recorder did not subscribe to '
+                                    f'{", ".join(topics)} within {STARTUP_TIMEOUT:g} s')
+                    break
+            argv = node_command(name) + arguments[name]
+            children[name] = LaunchedProcess.start(name, argv, env, out=out)
+            _say(f'started {name} (pid {children[name].pid}): {" ".join(argv)}', out)
         wall = duration / time_scale if duration is not None else None
-        failures = _supervise(children, watch, wall, time_scale, stop, out)
+        if not failures:
+            failures = _supervise(children, watch, wall, time_scale, stop, out)
     finally:
         failures += _stop_all(children, out)
         for sig, handler in previous.items():
@@ -381,6 +391,20 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     for line in failures:
         _say(f'FAILED: {line}', out)
     return EXIT_NODE_FAILED if failures else EXIT_OK
+
+
+def _wait_for_subscribers(watch: _RangeErrorWatch, topics: Sequence[str],
+                          children: Mapping[str, LaunchedProcess],
+                          stop: Mapping[str, int]) -> bool:
+    """Spin until every topic has a subscriber (the recorder's); False on timeout or a death."""
+    deadline = time.monotonic() + STARTUP_TIMEOUT
+    while time.monotonic() < deadline and not stop['signal']:
+        if all(watch.node.count_subscribers(t) > 0 for t in topics):
+            return True
+        if any(proc.returncode is not None for proc in children.values()):
+            return False
+        watch.spin_once(LOOP_PERIOD)
+    return bool(stop['signal'])
 
 
 def _supervise(children: Mapping[str, LaunchedProcess], watch: _RangeErrorWatch,

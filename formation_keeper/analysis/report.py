@@ -121,7 +121,7 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     if replayed is not None and agent0 is not None and neighbors is not None:
         residuals = []
         for link, ts, y, verdict in replayed.verdicts:
-            if verdict == 'invalid':
+            if verdict == 'invalid' or not t[0] <= ts <= t[-1]:
                 continue
             p0 = _interp(np.array([ts]), t, agent0)[0]
             pi = _interp(np.array([ts]), t, neighbors[:, link, :])[0]
