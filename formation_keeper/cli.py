@@ -272,6 +272,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-keeper``."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    from formation_keeper.blas import limit_blas_threads
+    limit_blas_threads()
     try:
         return int(args.func(args) or 0)
     except FormationKeeperError as exc:

@@ -18,7 +18,6 @@ final zero command).
 
 from __future__ import annotations
 
-import ctypes
 import signal
 import sys
 from types import FrameType
@@ -37,6 +36,7 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
+from formation_keeper.blas import limit_blas_threads
 from formation_keeper.core.config import (
     BOOL,
     DOUBLE,
@@ -81,10 +81,7 @@ NodeT = TypeVar('NodeT', bound=Node)
 # supervisor's 6x6 matrix exponential on a 2-core machine, against ~0.01 ms on one thread
 # (measured: benchmarks/bench_latency.py); with a new exponential each tick (the step length
 # jitters) that alone filled the 20 ms control period.
-NODE_BLAS_THREADS = 1
 # Names of OpenBLAS's thread setter in the builds numpy and scipy wheels bundle.
-_BLAS_SETTERS = ('openblas_set_num_threads', 'scipy_openblas_set_num_threads',
-                 'scipy_openblas_set_num_threads64_', 'openblas_set_num_threads64_')
 
 
 def describe(spec: ParameterSpec) -> ParameterDescriptor:
@@ -200,37 +197,6 @@ def refuse_read_only(specs: Sequence[ParameterSpec]
 def spec_values(values: Mapping[str, Any], specs: Iterable[ParameterSpec]) -> dict[str, Any]:
     """The entries of ``values`` that ``specs`` name (e.g. the core's part of a node's dict)."""
     return {s.name: values[s.name] for s in specs if s.name in values}
-
-
-def limit_blas_threads(count: int = NODE_BLAS_THREADS) -> int:
-    """
-    Limit every OpenBLAS loaded in this process to ``count`` threads; return how many.
-
-    Works after numpy and scipy are imported (unlike ``OPENBLAS_NUM_THREADS``), by calling the
-    setter of each loaded OpenBLAS found in ``/proc/self/maps``. A no-op where there is none.
-    """
-    paths: set[str] = set()
-    try:
-        with open('/proc/self/maps') as maps:
-            for line in maps:
-                fields = line.split()
-                if len(fields) >= 6 and 'openblas' in fields[5].lower():
-                    paths.add(fields[5])
-    except OSError:
-        return 0
-    done = 0
-    for path in sorted(paths):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for name in _BLAS_SETTERS:
-            setter = getattr(lib, name, None)
-            if setter is not None:
-                setter(ctypes.c_int(count))
-                done += 1
-                break
-    return done
 
 
 def run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None = None,
