@@ -264,8 +264,18 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-# Sub-commands living in other modules register themselves here (launch, bags, sweeps).
-_EXTRA_COMMANDS: list[Callable[[Any], None]] = []
+def _register_sweep(sub: Any) -> None:
+    from formation_keeper import sweep
+    sweep.register(sub)
+
+
+def _register_bench(sub: Any) -> None:
+    from formation_keeper import bench
+    bench.register(sub)
+
+
+# Sub-commands that live in their own modules and register their own parsers.
+_EXTRA_COMMANDS: list[Callable[[Any], None]] = [_register_sweep, _register_bench]
 
 
 def main(argv: Sequence[str] | None = None) -> int:

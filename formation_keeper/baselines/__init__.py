@@ -1,0 +1,60 @@
+"""
+Baseline controllers for comparison with the supervisor (never used to steer a robot).
+
+Each implements the simulator's ``Controller`` protocol (``add_range``, ``update``) and is built
+from the truth by a factory, ``make_controller(name, truth, supervisor_config)``, so a baseline
+that cheats sees only what its docstring says it knows:
+
+* ``oracle`` (:class:`OracleController`): the relative neighbour positions, the formation
+  velocity and its own heading -- the information limit;
+* ``extremum_seeking`` (:class:`ExtremumSeekingController`): only the ranges, like the
+  supervisor, and no model at all (sinusoidal dither on ``J = sum_i (y_i^2 - d_i^2)^2``).
+
+``supervisor`` is the product itself (:class:`formation_keeper.core.supervisor.Supervisor`).
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+from formation_keeper.baselines.extremum_seeking import EsTuning, ExtremumSeekingController
+from formation_keeper.baselines.oracle import OracleController
+from formation_keeper.core.config import SupervisorConfig
+from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.core.scenario import Truth
+from formation_keeper.core.simulate import Controller
+from formation_keeper.core.supervisor import Supervisor
+
+
+def _supervisor(truth: Truth, config: SupervisorConfig) -> Controller:
+    return Supervisor(config)
+
+
+def _oracle(truth: Truth, config: SupervisorConfig) -> Controller:
+    return OracleController(truth, config)
+
+
+def _extremum_seeking(truth: Truth, config: SupervisorConfig) -> Controller:
+    return ExtremumSeekingController(config)
+
+
+#: Controller name -> factory ``(truth, supervisor_config) -> controller``.
+CONTROLLERS: dict[str, Callable[[Truth, SupervisorConfig], Controller]] = {
+    'supervisor': _supervisor,
+    'oracle': _oracle,
+    'extremum_seeking': _extremum_seeking,
+}
+
+
+def make_controller(name: str, truth: Truth, config: SupervisorConfig) -> Controller:
+    """Build the controller called ``name`` (a key of :data:`CONTROLLERS`) for one run."""
+    try:
+        factory = CONTROLLERS[name]
+    except KeyError:
+        raise FormationKeeperError(f'unknown controller {name!r}; valid: '
+                                   + ', '.join(CONTROLLERS)) from None
+    return factory(truth, config)
+
+
+__all__ = ['CONTROLLERS', 'EsTuning', 'ExtremumSeekingController', 'OracleController',
+           'make_controller']

@@ -1,0 +1,78 @@
+r"""
+The oracle: proportional control toward the true target, the information limit of the problem.
+
+It knows what the supervisor must not: the neighbours' positions relative to agent 0, the
+formation velocity ``v`` and its own heading ``theta``. With the least-squares target ``x*``
+(eq. 5; it moves with the formation, eq. 6) it commands, in the world frame,
+
+.. math::
+
+    w = v + k_p (x^* - x_0), \qquad u_0 = R(\theta)^T \operatorname{sat}_{v_{max}}(w),
+
+so without saturation ``x_0 - x*`` decays as ``exp(-k_p t)`` (the simulator holds each command
+for one control period ``h``; the discrete closed loop contracts by ``1 - k_p h`` per tick).
+``k_p = 2/s`` (:data:`ORACLE_GAIN`): fast (5 cm from 1 m in 1.5 s, and the 2 m/s limit binds
+beyond 1 m), yet ``k_p h <= 0.2`` at the slowest control rate swept (10 Hz), far from the
+chattering limit ``k_p h = 1`` (deadbeat) and from instability at ``k_p h = 2``. The speed limit
+is the supervisor's ``max_speed``. Ranges are accepted and ignored. Deterministic.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_keeper.core.config import SupervisorConfig
+from formation_keeper.core.geometry import least_squares_target
+from formation_keeper.core.scenario import Truth
+from formation_keeper.core.supervisor import Command, OK
+
+FloatArray = NDArray[np.float64]
+
+#: Proportional gain k_p of the oracle, 1/s (see the module docstring).
+ORACLE_GAIN = 2.0
+
+
+class OracleController:
+    """
+    Feed-forward of ``v`` plus a proportional step toward the true target, saturated.
+
+    Knows: the truth (:class:`Truth`: neighbour positions, ``v``, agent 0's position and
+    heading) and the desired distances. Uses no range.
+    """
+
+    def __init__(self, truth: Truth, config: SupervisorConfig, gain: float = ORACLE_GAIN
+                 ) -> None:
+        if not gain > 0.0:
+            raise ValueError(f'gain must be positive, got {gain}')
+        self.truth = truth
+        self.gain = gain
+        self.max_speed = config.max_speed
+        desired = np.array(config.desired_distances, dtype=float)
+        nbrs = truth.neighbors(0.0)
+        # The formation is rigid: the target keeps its offset from neighbour 1 (eq. 6).
+        target = least_squares_target(nbrs, desired)
+        self._offset = target - nbrs[0]
+
+    def target(self, t: float) -> FloatArray:
+        """The least-squares target ``x*`` at time ``t`` (world frame)."""
+        result: FloatArray = self.truth.neighbors(t)[0] + self._offset
+        return result
+
+    def add_range(self, link: int, t: float, value: float) -> str:
+        """Ignore a range sample (the oracle needs none)."""
+        return 'ignored'
+
+    def update(self, t: float, ranges: FloatArray | None = None) -> Command:
+        """Command ``R(theta)^T sat(v + k_p (x* - x_0))`` in agent 0's frame."""
+        truth = self.truth
+        x0 = truth.x0  # the simulator advances the truth to t before calling update
+        world = truth.formation_velocity(t) + self.gain * (self.target(t) - x0)
+        saturated = False
+        speed = math.hypot(float(world[0]), float(world[1]))
+        if self.max_speed > 0.0 and speed > self.max_speed:
+            world = world * (self.max_speed / speed)
+            saturated = True
+        return Command(t, truth.rot.T @ world, OK, saturated=saturated)

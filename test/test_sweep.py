@@ -1,0 +1,145 @@
+"""The randomised sweep: draws, local and Dask runs, the table, the summary and the plots."""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import pytest
+
+from formation_keeper import sweep
+from formation_keeper.core.errors import FormationKeeperError
+
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
+
+
+def test_small_sweep_through_the_cli_writes_table_summary_and_plots(tmp_path: Path,
+                                                                      capsys) -> None:  # noqa: ANN001
+    """6 trials x 3 controllers on 2 processes, as ``formation-keeper sweep`` runs them."""
+    out = tmp_path / 'sweep'
+    code = sweep.main([str(CONFIG), '--trials', '6', '--jobs', '2', '--duration', '30',
+                       '--out', str(out), '--seed', '3', '--no-progress'])
+    assert code == 0
+    for name in ('sweep.csv', 'summary.md', 'sweep.json', 'success_rate.png',
+                 'convergence_time.png', 'steady_rms.png', 'success_by_parameter.png'):
+        assert (out / name).stat().st_size > 0, name
+    table = sweep.SweepTable.read_csv(out / 'sweep.csv', {'controllers': list(
+        sweep.CONTROLLER_NAMES), 'vary': list(sweep.VARY_KEYS)})
+    assert len(table.rows) == 18
+    assert sorted({r['trial'] for r in table.rows}) == list(range(6))
+    assert table.controllers() == list(sweep.CONTROLLER_NAMES)
+    for row in table.rows:
+        assert row['error'] is None or row['error'] == ''
+        assert set(sweep.METRIC_COLUMNS) <= set(row)
+        assert 1.0 <= row['start_distance_m'] <= 30.0
+        assert 0.0 <= row['noise_std_m'] <= 0.10
+        assert 10.0 <= row['rate_hz'] <= 100.0
+    oracle = [r for r in table.rows if r['controller'] == 'oracle']
+    assert all(r['converged'] for r in oracle)   # (30 s is too short for a steady half)
+    assert all(isinstance(r['success'], bool) for r in table.rows)
+    summary = (out / 'summary.md').read_text()
+    assert '| supervisor | 6 |' in summary and 'extremum_seeking' in summary
+    assert 'supervisor success rate' in summary
+    assert 'Sweep of' in capsys.readouterr().out
+    pytest.importorskip('pyarrow')
+    import pyarrow.parquet as pq
+    assert pq.read_table(out / 'sweep.parquet').num_rows == 18
+
+
+def test_trials_are_reproducible_and_independent_of_what_else_varies() -> None:
+    base = sweep.BaseScenario.from_file(CONFIG)
+    a = sweep.make_trials(base, 5, sweep.VARY_KEYS, seed=1, controllers=['oracle'])
+    b = sweep.make_trials(base, 5, sweep.VARY_KEYS, seed=1, controllers=['oracle'])
+    only = sweep.make_trials(base, 5, ('heading',), seed=1, controllers=['oracle'])
+    assert [t.parameters() for t in a] == [t.parameters() for t in b]
+    assert [t.heading for t in a] == [t.heading for t in only]
+    assert all(t.noise_std == base.scenario.noise_std for t in only)
+    assert all(t.shape == base.shape for t in only)
+    # The fitted base is the file's scenario: 8 m start, the file's heading.
+    assert base.start_distance == pytest.approx(8.0, abs=1e-3)
+    assert base.orientation == pytest.approx(0.5, abs=1e-3)
+    scn, sup = only[0].configs()
+    assert scn.agent0_heading == pytest.approx(a[0].heading)
+    assert sup.desired_distances == pytest.approx(base.supervisor.desired_distances, abs=1e-3)
+
+
+def test_random_triangles_are_not_degenerate() -> None:
+    import numpy as np
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        pts, target = sweep.random_triangle(rng)
+        g = 2.0 * (pts[-1][None, :] - pts[:-1])
+        s = np.linalg.svd(g, compute_uv=False)
+        assert s[-1] / s[0] >= sweep.MIN_CONDITION
+        assert np.linalg.norm(pts - target[None, :], axis=1).min() >= sweep.MIN_DESIRED
+
+
+def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
+    distributed = pytest.importorskip('dask.distributed')
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
+                                  protocol='tcp://', host='127.0.0.1',
+                                  dashboard_address=None) as cluster:
+        table = sweep.run_sweep(CONFIG, 2, controllers=('supervisor', 'oracle'),
+                                duration=15.0, scheduler_address=cluster.scheduler_address,
+                                progress=False)
+    assert [(r['trial'], r['controller']) for r in table.rows] == [
+        (0, 'supervisor'), (0, 'oracle'), (1, 'supervisor'), (1, 'oracle')]
+    local = sweep.run_sweep(CONFIG, 2, controllers=('supervisor', 'oracle'), duration=15.0,
+                            jobs=1, progress=False)
+    for r, s in zip(table.rows, local.rows):
+        assert r['final_range_error_m'] == s['final_range_error_m']
+
+
+@pytest.mark.parametrize('kwargs, match', [
+    ({'vary': 'heading,wind'}, "unknown key 'wind'"),
+    ({'controllers': ('supervisor', 'pid')}, "unknown key 'pid'"),
+    ({'trials': 0}, 'trials'),
+    ({'jobs': 0}, 'jobs'),
+    ({'duration': -1.0}, 'duration'),
+])
+def test_user_mistakes_are_formation_keeper_errors(kwargs: dict, match: str) -> None:
+    args = {'config_path': CONFIG, 'trials': 1, 'progress': False, 'jobs': 1, **kwargs}
+    with pytest.raises(FormationKeeperError, match=match):
+        sweep.run_sweep(**args)
+
+
+def test_cli_reports_a_bad_vary_key_without_a_traceback(capsys) -> None:  # noqa: ANN001
+    code = sweep.main([str(CONFIG), '--trials', '2', '--vary', 'heading,colour'])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert 'unknown key' in err and 'Traceback' not in err
+
+
+def test_register_adds_the_sweep_subcommand() -> None:
+    import argparse
+    parser = argparse.ArgumentParser()
+    sub = parser.add_subparsers(dest='command')
+    sweep.register(sub)
+    args = parser.parse_args(['sweep', 'c.yaml', '--trials', '4', '--vary', 'noise,rate',
+                              '--controllers', 'oracle', 'supervisor', '--scheduler',
+                              'tcp://127.0.0.1:8786'])
+    assert args.trials == 4 and args.vary == 'noise,rate'
+    assert sweep.parse_list(args.controllers, sweep.CONTROLLER_NAMES, 'c') == (
+        'oracle', 'supervisor')
+    assert args.scheduler == 'tcp://127.0.0.1:8786' and callable(args.func)
+
+
+def test_summary_statistics_and_targets() -> None:
+    rows = []
+    for trial in range(4):
+        for name, conv in (('supervisor', 10.0 + trial), ('oracle', 4.0),
+                           ('extremum_seeking', None if trial % 2 else 150.0)):
+            rows.append({'trial': trial, 'controller': name, 'convergence_time_s': conv,
+                         'steady_rms_range_error_m': 0.01, 'first_reach_time_s': conv,
+                         'success': conv is not None, 'error': '', 'noise_std_m': 0.01 * trial})
+    table = sweep.SweepTable(rows, {'controllers': list(sweep.CONTROLLER_NAMES),
+                                    'vary': ['noise']})
+    summary = {s['controller']: s for s in table.summary()}
+    assert summary['supervisor']['median_convergence_s'] == pytest.approx(11.5)
+    assert summary['extremum_seeking']['success_rate'] == 0.5
+    assert math.isinf(summary['extremum_seeking']['median_convergence_all_s'])
+    met = {what: ok for what, _, ok in table.requirements()}
+    assert met['supervisor success rate >= 99 %'] is True
+    assert met["supervisor median convergence <= 3x the oracle's"] is True
+    assert table.paired_ratio('supervisor', 'oracle') == pytest.approx(11.5 / 4.0)
+    assert 'noise_std_m' in table.markdown()
