@@ -133,3 +133,42 @@ def test_parameter_set_prevents_drift_under_noise() -> None:
     assert cover['ghat_stayed_in_parameter_set']
     assert not free['ghat_stayed_in_parameter_set']
     assert free_gmax > 10 * cover_gmax or free['steady_rms_range_error_m'] > 1.0
+
+
+def test_far_start_under_saturation_has_no_runaway_transient() -> None:
+    """
+    From 20 m at 2 m/s the error must not grow far beyond its start.
+
+    A regression test of a sweep finding: with the estimator started at zero, its transient
+    R = -Q (hundreds of m^2) dominated the monitor, which picked the mirror candidate -G; at a
+    constant saturated speed no excitation came to correct it, and the robot ran 120 m away.
+    """
+    shape = np.array([[4.0886, 0.7695], [-3.3197, -1.7319], [-0.7689, 0.9624]])
+    target = np.array([-2.6277, -3.6500])
+    scn, sup = formation_scenario(
+        shape, target, orientation=-0.2148, offset=(10.0, 5.0), velocity=(0.3, 0.2),
+        start_distance=19.738, start_bearing=0.0759, heading=-0.2994,
+        scenario_overrides={'range_rate': 48.15, 'noise_std': 0.0003, 'seed': 462293404},
+        supervisor_overrides={'control_rate': 48.15})
+    res = simulate(scn, sup, 60.0)
+    m = res.metrics
+    assert m['peak_range_error_m'] <= 1.2 * m['initial_range_error_m'], m
+    assert m['converged'] and m['convergence_time_s'] < 30.0, m
+
+
+def test_saturation_guard_brakes_when_saturated_and_diverging() -> None:
+    """A parameter set that misses G (heading prior wrong by pi): the guard keeps braking."""
+    shape = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.4641]])
+    target = np.array([2.0, -2.0])
+    out = {}
+    for guard in (2.0, 0.0):
+        scn, sup = formation_scenario(
+            shape, target, velocity=(0.3, 0.2), heading=math.pi, start_distance=10.0,
+            supervisor_overrides={'heading_uncertainty': 0.2, 'nominal_heading': 0.0,
+                                  'saturation_guard_time': guard})
+        from formation_keeper.core.supervisor import Supervisor
+        sv = Supervisor(sup)
+        res = simulate(scn, sup, 30.0, controller=sv)
+        out[guard] = (sv.guard_brakes, float(res.range_error[-1]))
+    assert out[2.0][0] >= 3 and out[0.0][0] == 0, out
+    assert out[2.0][1] < out[0.0][1], out

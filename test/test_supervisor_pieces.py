@@ -147,6 +147,8 @@ def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
     sup.update(0.0)
     e = sup.snapshot().e
     state = np.zeros(26)
+    state[[0, 2]] = e          # the estimator starts at the first measurement: Z_1 b = e
+    np.testing.assert_array_equal(sup.estimator_state[0][:, 0], e)
     t = 0.0
     for tick in range(1, 26):
         t_new = tick * 0.02 + (0.003 if tick % 3 else 0.0)  # irregular steps

@@ -97,6 +97,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('switch_hysteresis', DOUBLE, 0.0, '',
           "Switch only if the candidate's monitoring signal is below (1 - h) times the "
           "current one (0 = the paper's logic).", 0.0, 0.5),
+    _spec('saturation_guard_time', DOUBLE, 2.0, 's',
+          'Brake when the command has been saturated this long while the range error grows '
+          '(a constant saturated velocity gives the estimator no excitation); 0 = off.',
+          0.0, 1000.0),
+    _spec('saturation_guard_factor', DOUBLE, 0.2, '',
+          'The guard scales the command by this factor in one step.', 0.0, 0.95),
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
@@ -310,6 +316,8 @@ class SupervisorConfig:
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0
+    saturation_guard_time: float = 2.0
+    saturation_guard_factor: float = 0.2
     control_rate: float = 50.0
     min_range: float = 0.05
     max_range: float = 200.0

@@ -165,11 +165,15 @@ class Supervisor:
         self._t_prev = math.nan
         self._started = False
         self._saturated = False
+        self._brake = False
+        self._sat_since = math.nan
+        self._sat_error = math.inf
         self._last_rate = np.zeros(2)
         self._status = WAITING
         if clear_counters:
             self.links = [LinkStats() for _ in range(self.n)]
             self.time_resets = 0
+            self.guard_brakes = 0
         else:
             for s in self.links:
                 s.last_time = -math.inf
@@ -313,18 +317,24 @@ class Supervisor:
         z2_new = y[m:, 9:11]
         saturated = False
         vmax = self.config.max_speed
-        if vmax > 0.0:
+        applied: FloatArray | None = None
+        if self._brake:
+            # The saturation guard (see update): slow down, whatever the controller says.
+            self._brake = False
+            applied = u0 * self.config.saturation_guard_factor
+        elif vmax > 0.0:
             speed = math.hypot(u_new[0], u_new[1])
             if speed > vmax:
-                # Redo Z_2 with the rate the robot actually gets (Sec. 6).
                 saturated = True
-                u_sat = u_new * (vmax / speed)
-                ubar = (u_sat - u0) / h
-                ys = np.column_stack([z2, ubar]) @ tr.sat_both
-                phis[1, m:] = ys[:, 0]
-                phis[2, m:] = ys[:, 3]
-                z2_new = ys[:, 3:5]
-                u_new = u_sat
+                applied = u_new * (vmax / speed)
+        if applied is not None:
+            # Redo Z_2 with the rate the robot actually gets (Sec. 6).
+            ubar = (applied - u0) / h
+            ys = np.column_stack([z2, ubar]) @ tr.sat_both
+            phis[1, m:] = ys[:, 0]
+            phis[2, m:] = ys[:, 3]
+            z2_new = ys[:, 3:5]
+            u_new = applied
         self._last_rate = (u_new - u0) / h
         self._z1 = y[:m, 6:8].copy()
         self._z2 = np.array(z2_new)
@@ -355,6 +365,11 @@ class Supervisor:
             if all(math.isfinite(s.held) for s in links):
                 self._started = True
                 self._set_error()
+                # Start the estimator at the first measurement, Z_1 b = e: then
+                # R = Z_1 + G Z_2 - Q starts at [0, -q_2] instead of -Q, and its transient
+                # (of the size of e, hundreds of m^2 from afar) does not dominate the monitor,
+                # which would otherwise favour a wrong candidate that fits it (Sec. 3).
+                self._z1[:, 0] = self._e
             self._t_prev = t
             self._status = WAITING if not self._started else OK
             return Command(t, np.zeros(2), WAITING)
@@ -368,6 +383,7 @@ class Supervisor:
         saturated = self._saturated
         if h > 0.0:
             saturated = self._integrate(h)
+            self._guard_saturation(t, saturated)
             w12, w22, tr11 = self.monitor.blocks()
             event = self.logic.advance(h, w12, w22, tr11)
             if event is not None and event.switched:
@@ -379,6 +395,31 @@ class Supervisor:
         return Command(t, self._u0.copy(), OK,
                        switched=bool(event is not None and event.switched),
                        saturated=saturated)
+
+    def _guard_saturation(self, t: float, saturated: bool) -> None:
+        """
+        Saturation guard (beyond the paper): brake if saturated for long while ``||e||`` grows.
+
+        At a constant saturated velocity the applied rate is zero, so the estimator (driven by
+        the rate actually applied, Sec. 6) receives no excitation: the monitoring signals of
+        ``G`` and of a wrong candidate such as ``-G`` stay equal and a wrong estimate can drive
+        the robot away at full speed indefinitely (seen in sweeps: 120 m from a 20 m start).
+        After ``saturation_guard_time`` s saturated with ``||e||`` above its value when the
+        saturation began, the command is cut to ``saturation_guard_factor`` times itself in one
+        step; that change of velocity excites the estimator and the monitor tells the
+        candidates apart.
+        """
+        guard = self.config.saturation_guard_time
+        if guard <= 0.0 or not saturated:
+            self._sat_since = math.nan
+            return
+        norm = float(np.linalg.norm(self._e))
+        if math.isnan(self._sat_since):
+            self._sat_since, self._sat_error = t, norm
+        elif t - self._sat_since >= guard and norm > self._sat_error:
+            self._brake = True
+            self.guard_brakes += 1
+            self._sat_since = math.nan
 
     def _set_error(self) -> None:
         held = np.array([s.held for s in self.links])
