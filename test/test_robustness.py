@@ -198,3 +198,27 @@ def test_gate_survives_bursts_of_samples_at_receipt_time() -> None:
         if gate.offer(t, truth + rng.normal(0, 0.05)) is None:
             gated += 1
     assert gated == 0
+
+
+def test_recovery_after_a_lost_link_does_not_overshoot() -> None:
+    """
+    Link n2 silent for 5 s while the formation moves on: on return the error only shrinks.
+
+    The robot stands still during the outage; the estimator, frozen, did not see the
+    formation move, so on resume Z_1 b is shifted by the jump of e. Without the shift the
+    error grew from 1.6 m to about 3 m after the link returned.
+    """
+    def silence(times: np.ndarray, links: np.ndarray, off: np.ndarray) -> np.ndarray:
+        off = off.copy()
+        off[(links == 1) & (times > 40.0) & (times < 45.0)] = np.nan
+        return off
+
+    res = simulate(DEFAULT.scenario, DEFAULT.supervisor, 90.0, range_hook=silence)
+    t, err = res.t, res.range_error
+    assert err[np.searchsorted(t, 39.9)] < 0.05
+    stale = [s for s, tt in zip(res.status, t) if 40.0 < tt < 45.0]
+    assert stale.count('stale') > 0.8 * len(stale)
+    resume = np.searchsorted(t, 45.1)
+    assert err[resume:].max() <= 1.05 * err[resume], (err[resume], err[resume:].max())
+    back = t[resume + np.nonzero(err[resume:] < 0.05)[0][0]]
+    assert back - 45.0 < 12.0, back

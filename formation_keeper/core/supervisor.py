@@ -378,6 +378,13 @@ class Supervisor:
             self._t_prev = t
             self._status = STALE
             return Command(t, np.zeros(2), STALE)
+        if self._status == STALE:
+            # Resuming: the robot stood still while the formation moved on, which the frozen
+            # estimator did not see. Shift Z_1 b by the jump of e, so that R = Z_1 + G Z_2 - Q
+            # is what it was before the outage instead of carrying the jump (see the start).
+            e_before = self._e.copy()
+            self._set_error()
+            self._z1[:, 0] += self._e - e_before
         h = t - self._t_prev
         event: SwitchEvent | None = None
         saturated = self._saturated
