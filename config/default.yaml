@@ -1,11 +1,12 @@
 # formation_keeper default scenario: the standard triangle.
 #
 # One ROS 2 parameters file for every tool: `formation-keeper simulate/launch/sweep` read both
-# sections, and the nodes take it with `--ros-args --params-file config/default.yaml`.
+# sections, and the nodes take it with `--ros-args --params-file config/default.yaml`. The
+# `/**/` prefix makes a section apply in any namespace (`-r __ns:=/agent0`).
 # Units are SI (REP 103): metres, seconds, radians. Arrays are flat: [x1, y1, x2, y2, ...].
 
 # The truth (only the simulator knows it).
-neighbor_sim:
+/**/neighbor_sim:
   ros__parameters:
     neighbor_names: [n1, n2, n3]
     # An equilateral triangle of 4 m sides, rotated by 0.5 rad and shifted to (10, 5).
@@ -25,7 +26,7 @@ neighbor_sim:
 
 # What agent 0 knows: the shape, the distances to keep, and nothing about where the formation is,
 # where it goes, or how it (or agent 0's own command frame) is oriented.
-supervisor:
+/**/supervisor:
   ros__parameters:
     neighbor_names: [n1, n2, n3]
     desired_distances: [2.8284, 2.8284, 5.4641]

@@ -222,3 +222,16 @@ def test_recovery_after_a_lost_link_does_not_overshoot() -> None:
     assert err[resume:].max() <= 1.05 * err[resume], (err[resume], err[resume:].max())
     back = t[resume + np.nonzero(err[resume:] < 0.05)[0][0]]
     assert back - 45.0 < 12.0, back
+
+
+def test_stamps_refuse_resends_and_adopt_a_restarted_clock() -> None:
+    """Header stamps not newer than the last are refused; a run of them means a new clock."""
+    sup = Supervisor(DEFAULT.supervisor)
+    assert sup.add_range(0, 1.00, 6.0, stamp=100.0) == 'accepted'
+    assert sup.add_range(0, 1.02, 6.0, stamp=100.0) == 'out_of_order'     # duplicate
+    assert sup.add_range(0, 1.04, 6.0, stamp=99.9) == 'out_of_order'      # late resend
+    assert sup.add_range(0, 1.06, 6.0, stamp=100.02) == 'accepted'
+    verdicts = [sup.add_range(0, 1.1 + 0.02 * i, 6.0, stamp=5.0 + 0.02 * i) for i in range(12)]
+    assert verdicts[:10] == ['out_of_order'] * 10 and verdicts[10] == 'accepted'
+    assert sup.add_range(1, 1.0, 5.0) == 'accepted'                       # no stamp: no check
+    assert sup.links[0].out_of_order == 12

@@ -12,11 +12,12 @@ commanded. A bag without an input log (a field bag of range drivers only) is rep
 
 Input-log layout (flat float64)::
 
-    [t_tick, tick, vx, vy, status_code, count, link_0, t_0, y_0, ..., link_{count-1}, t, y]
+    [t_tick, tick, vx, vy, status_code, count, link_0, t_0, y_0, stamp_0, ..., stamp_{count-1}]
 
-where ``tick`` counts the supervisor's ticks from 0 and the samples are those offered to it
-since the previous tick, in order. A log that does not start at tick 0 (the recorder joined
-late) cannot reproduce the commands: the replay says so instead of comparing.
+where ``tick`` counts the supervisor's ticks from 0 and the samples (link, receipt time, value,
+header stamp) are those offered to it since the previous tick, in order. A log that does not
+start at tick 0 (the recorder joined late) cannot reproduce the commands: the replay says so
+instead of comparing.
 """
 
 from __future__ import annotations
@@ -44,6 +45,7 @@ FloatArray = NDArray[np.float64]
 STATUS_CODES = {'waiting': 0, 'ok': 1, 'stale': 2, 'time_reset': 3}
 STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
 HEADER = 6
+SAMPLE = 4
 # Replayed and recorded commands agree if they differ by at most this (m/s); the same code on
 # the same inputs gives identical floats, so anything above it means a real difference.
 REPRODUCTION_TOLERANCE = 1e-9
@@ -51,12 +53,12 @@ _SUPERVISOR_KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
 
 
 def encode_inputs(t: float, tick: int, velocity: Sequence[float], status: str,
-                  samples: Sequence[tuple[int, float, float]]) -> list[float]:
+                  samples: Sequence[tuple[int, float, float, float]]) -> list[float]:
     """Flatten one tick of the input log (see the module docstring)."""
     out = [float(t), float(tick), float(velocity[0]), float(velocity[1]),
            float(STATUS_CODES.get(status, -1)), float(len(samples))]
-    for link, ts, y in samples:
-        out.extend((float(link), float(ts), float(y)))
+    for link, ts, y, stamp in samples:
+        out.extend((float(link), float(ts), float(y), float(stamp)))
     return out
 
 
@@ -68,7 +70,7 @@ class Tick:
     tick: int
     velocity: tuple[float, float]
     status: str
-    samples: tuple[tuple[int, float, float], ...]
+    samples: tuple[tuple[int, float, float, float], ...]
 
 
 def decode_inputs(data: Sequence[float]) -> Tick:
@@ -76,11 +78,11 @@ def decode_inputs(data: Sequence[float]) -> Tick:
     if len(data) < HEADER:
         raise FormationKeeperError(f'input-log record too short ({len(data)} values)')
     count = int(data[5])
-    if count < 0 or len(data) != HEADER + 3 * count:
+    if count < 0 or len(data) != HEADER + SAMPLE * count:
         raise FormationKeeperError(f'input-log record of {len(data)} values does not hold '
                                    f'{count} samples')
-    samples = tuple((int(data[HEADER + 3 * i]), float(data[HEADER + 3 * i + 1]),
-                     float(data[HEADER + 3 * i + 2])) for i in range(count))
+    samples = tuple((int(data[j]), float(data[j + 1]), float(data[j + 2]), float(data[j + 3]))
+                    for j in range(HEADER, HEADER + SAMPLE * count, SAMPLE))
     return Tick(float(data[0]), int(data[1]), (float(data[2]), float(data[3])),
                 STATUS_NAMES.get(int(data[4]), 'unknown'), samples)
 
@@ -158,8 +160,9 @@ def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
             f'{", ".join(cfg.neighbor_names)}) and no supervisor input log: nothing to replay')
     samples = []
     for msg in reader.messages(list(topics)):
-        samples.append((topics[msg.topic], msg.log_time_ns * 1e-9,
-                        float(deserialize(msg.data, msg.type).range)))
+        rng = deserialize(msg.data, msg.type)
+        stamp = float(rng.header.stamp.sec) + 1e-9 * float(rng.header.stamp.nanosec)
+        samples.append((topics[msg.topic], msg.log_time_ns * 1e-9, float(rng.range), stamp))
     if not samples:
         raise FormationKeeperError(f'bag {reader.path}: the range topics hold no messages')
     dt = 1.0 / cfg.control_rate
@@ -204,9 +207,9 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
     switches: list[float] = []
     verdicts: list[tuple[int, float, float, str]] = []
     for i, tk in enumerate(ticks):
-        for link, ts, y in tk.samples:
+        for link, ts, y, stamp in tk.samples:
             if 0 <= link < cfg.n:
-                verdicts.append((link, ts, y, sup.add_range(link, ts, y)))
+                verdicts.append((link, ts, y, sup.add_range(link, ts, y, stamp)))
         cmd = sup.update(tk.t)
         snap = sup.snapshot()
         vel[i] = cmd.velocity

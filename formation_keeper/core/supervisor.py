@@ -59,6 +59,10 @@ def _expm_taylor(mat: FloatArray, t: float) -> FloatArray:
         out += term
     return out
 
+# After this many consecutive samples stamped older than a link's last one, the sender's clock
+# is taken to have restarted (a driver restart, a clock step) and its new stamps are adopted.
+STAMP_RESTART_COUNT = 10
+
 # Status values of a command.
 WAITING = 'waiting'      # not every link has delivered a valid range yet
 OK = 'ok'
@@ -87,6 +91,8 @@ class LinkStats:
     gated: int = 0
     out_of_order: int = 0
     last_time: float = -math.inf
+    last_stamp: float = 0.0
+    stamp_run: int = 0
     held: float = math.nan
 
 
@@ -177,6 +183,7 @@ class Supervisor:
         else:
             for s in self.links:
                 s.last_time = -math.inf
+                s.last_stamp = 0.0
                 s.held = math.nan
         for g in self.gates:
             g.reset()
@@ -202,15 +209,26 @@ class Supervisor:
                                 np.array([0.0, 1.0]), self.config.convergence_rate)
 
     # ----------------------------------------------------------------------------- input
-    def add_range(self, link: int, t: float, value: float) -> str:
+    def add_range(self, link: int, t: float, value: float, stamp: float = 0.0) -> str:
         """
         Offer one range sample of ``link`` taken at time ``t``.
 
+        ``stamp`` is the sender's own time of the sample (a message header), 0 if unknown: a
+        sample whose stamp is not newer than the link's last is a duplicate or a late resend.
         Returns ``'accepted'``, ``'gated'`` (outlier), ``'invalid'`` (NaN, Inf or outside
-        [min_range, max_range]) or ``'out_of_order'`` (older than the link's last sample).
+        [min_range, max_range]) or ``'out_of_order'`` (older than the link's last sample, by
+        ``t`` or by ``stamp``).
         """
         stats = self.links[link]
         stats.received += 1
+        if stamp > 0.0:
+            if stamp <= stats.last_stamp and stats.stamp_run < STAMP_RESTART_COUNT:
+                stats.stamp_run += 1
+                stats.out_of_order += 1
+                return 'out_of_order'
+            # Newer, or the sender's clock restarted (a run of older stamps): adopt it.
+            stats.last_stamp = stamp
+            stats.stamp_run = 0
         if not (math.isfinite(value) and math.isfinite(t)) or not (
                 self.config.min_range <= value <= self.config.max_range):
             stats.invalid += 1

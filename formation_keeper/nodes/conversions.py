@@ -254,13 +254,14 @@ def gated_fractions(now: Sequence[LinkStats], before: Sequence[LinkStats]) -> li
 
 def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout: float,
                      gated: Sequence[float], gated_warn: float, time_reset: bool,
-                     command_fault: bool) -> tuple[bytes, str]:
+                     command_fault: bool, stale_episode: bool = False) -> tuple[bytes, str]:
     """
     The diagnostic level and message of the supervisor.
 
     STALE with a stale link (the command is zero); ERROR if the node had to replace a
     non-finite command; WARN while waiting for the first ranges, after a time reset, when the
-    command is saturated or a link's gated fraction exceeds ``gated_warn``; else OK.
+    command is saturated or a link's gated fraction exceeds ``gated_warn``, or when a link went
+    stale and came back within the period (``stale_episode``); else OK.
     """
     if state.status == 'stale':
         stale = [n for n, age in zip(names, state.link_ages) if not age <= stale_timeout]
@@ -273,6 +274,8 @@ def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout
     if state.status == 'waiting':
         missing = [n for n, s in zip(names, state.links) if not math.isfinite(s.held)]
         warnings.append('waiting for the first range from ' + ', '.join(missing or names))
+    if stale_episode:
+        warnings.append('a link went stale (zero command) during the last period')
     if time_reset or state.status == 'time_reset':
         warnings.append('time went backwards: state reset')
     if state.saturated:

@@ -28,11 +28,13 @@ import multiprocessing
 from multiprocessing.connection import Connection
 import os
 import sys
+import time
 from typing import Any
 
-from diagnostic_msgs.msg import DiagnosticArray
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
 import numpy as np
+from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
 from rclpy.qos import (
@@ -134,6 +136,7 @@ class SupervisorNode(Node):
         self._command_faults = 0
         self._fault_in_period = False
         self._reset_in_period = False
+        self._stale_in_period = False
         self._links_before = [LinkStats() for _ in range(n)]
         self._dwell_bound: float | None = None
         self._bound_conn: Connection | None = None
@@ -145,7 +148,7 @@ class SupervisorNode(Node):
         self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
         # What the core saw and did, tick by tick, for `formation-keeper replay`.
         self._inputs_pub = self.create_publisher(Float64MultiArray, '~/inputs', INPUTS_QOS)
-        self._samples: list[tuple[int, float, float]] = []
+        self._samples: list[tuple[int, float, float, float]] = []
         self._tick = 0
         self._config_pub = self.create_publisher(String, '~/config', CONFIG_QOS)
         core_values = spec_values(values, SUPERVISOR_PARAMETERS)
@@ -156,6 +159,13 @@ class SupervisorNode(Node):
             self.create_subscription(Range, f'range/{name}', functools.partial(self._on_range, i),
                                      qos_profile_sensor_data)
         self.create_timer(1.0 / self.config.control_rate, self._on_tick)
+        # The control timer runs on the node clock, which stops when /clock stops (sim time).
+        # A steady-clock watchdog then commands zero and reports, as for a stale link.
+        self._last_tick_wall = time.monotonic()
+        self._clock_stalled = False
+        self._stall_reported = 0.0
+        self.create_timer(1.0 / self.config.control_rate, self._on_watchdog,
+                          clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(float(values['diagnostics_period']), self._on_diagnostics)
         self._log_summary()
         if values['dwell_time_check']:
@@ -239,11 +249,36 @@ class SupervisorNode(Node):
             self._future_stamps[link] += 1
         if not sample.valid:
             self._invalid_kinds[link][sample.flag] += 1
-        # Flagged samples go in as NaN: the core counts them as invalid.
-        self.supervisor.add_range(link, t, sample.value)
-        self._samples.append((link, t, sample.value))
+        # Flagged samples go in as NaN: the core counts them as invalid. The header stamp lets
+        # the core refuse duplicates and late resends (receipt time cannot tell them apart).
+        self.supervisor.add_range(link, t, sample.value, sample.stamp)
+        self._samples.append((link, t, sample.value, sample.stamp))
+
+    def _on_watchdog(self) -> None:
+        silent = time.monotonic() - self._last_tick_wall
+        if silent <= self.config.stale_timeout:
+            return
+        if not self._clock_stalled:
+            self._clock_stalled = True
+            self.get_logger().warning(
+                f'no control tick for {silent:.2f} s: the node clock has stopped (is /clock '
+                'still published?); commanding zero')
+        self._publish_command(np.zeros(2), self._now())
+        now = time.monotonic()
+        if now - self._stall_reported >= 1.0:
+            self._stall_reported = now
+            status = conv.diagnostic_status(
+                DIAGNOSTIC_NAME, self.get_fully_qualified_name(), DiagnosticStatus.STALE,
+                f'node clock stopped for {silent:.1f} s: commanding zero', [])
+            msg = DiagnosticArray(status=[status])
+            msg.header.stamp = conv.seconds_to_time(self._now())
+            self._diag_pub.publish(msg)
 
     def _on_tick(self) -> None:
+        self._last_tick_wall = time.monotonic()
+        if self._clock_stalled:
+            self._clock_stalled = False
+            self.get_logger().info('node clock running again: control resumes')
         t = self._now()
         cmd = self.supervisor.update(t)
         velocity = cmd.velocity
@@ -282,6 +317,7 @@ class SupervisorNode(Node):
             log.warning(f'time went backwards (now {t:.3f} s): supervisor state reset '
                         f'(reset {self.supervisor.time_resets})')
         elif status == STALE:
+            self._stale_in_period = True
             ages = self.supervisor.snapshot(t).link_ages
             stale = [f'{n} ({age:.2f} s)' for n, age in zip(self.names, ages)
                      if not age <= self.config.stale_timeout]
@@ -305,7 +341,9 @@ class SupervisorNode(Node):
         self._links_before = list(state.links)
         level, message = conv.supervisor_level(
             state, self.names, self.config.stale_timeout, gated, GATED_WARN_FRACTION,
-            self._reset_in_period, self._fault_in_period)
+            self._reset_in_period, self._fault_in_period,
+            self._stale_in_period and state.status != STALE)
+        self._stale_in_period = False
         self._reset_in_period = False
         self._fault_in_period = False
         extra = {'time resets': str(self.supervisor.time_resets),
