@@ -57,6 +57,15 @@ class Truth:
         t0, vx, vy = self._changes[i]
         return self._offsets[i] + np.array([vx, vy]) * (t - t0)
 
+    def displacements(self, times: FloatArray) -> FloatArray:
+        """:meth:`displacement` at many times at once ((N, 2))."""
+        times = np.asarray(times, dtype=float)
+        idx = np.maximum(np.searchsorted(self._starts, times, side='right') - 1, 0)
+        starts = self._starts[idx]
+        vel = np.array([[c[1], c[2]] for c in self._changes])[idx]
+        offsets = np.array(self._offsets)[idx]
+        return offsets + vel * (times - starts)[:, None]
+
     def neighbors(self, t: float) -> FloatArray:
         """Neighbour positions (n x 2) at time ``t``."""
         return self.x_init + self.displacement(t)

@@ -10,6 +10,7 @@ deterministic.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+import math
 from typing import Any, Callable, Protocol, Sequence
 
 import numpy as np
@@ -129,32 +130,43 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     command = np.zeros(2)
     j = 0
     n_samples = times.shape[0]
-    x_init = truth.x_init
+    # The neighbours' motion does not depend on the control: their positions at every sample
+    # time are computed at once; only agent 0's position is integrated in the loop.
+    sample_xy = (truth.x_init[links] + truth.displacements(times)).tolist()
+    times_l = times.tolist()
+    links_l = links.tolist()
+    offsets_l = offsets.tolist()
     rot = truth.rot
+    add_range = controller.add_range
+    update = controller.update
+    hypot = math.hypot
     for tick in range(ticks):
         t = tick * dt
         # Offer every sample up to t, each measured where the agents were at its time.
-        while j < n_samples and times[j] <= t:
-            ts = times[j]
-            off = offsets[j]
-            if off == off:  # not a dropout (NaN)
-                link = links[j]
-                x0s = truth.x0 + (rot @ command) * (ts - truth.t)
-                xi = x_init[link] + truth.displacement(ts)
-                dx, dy = xi[0] - x0s[0], xi[1] - x0s[1]
-                controller.add_range(int(link), float(ts), float(np.hypot(dx, dy) + off))
-            j += 1
+        if j < n_samples and times_l[j] <= t:
+            vx, vy = (rot @ command).tolist()
+            x0x, x0y = truth.x0.tolist()
+            t_hold = truth.t
+            while j < n_samples and times_l[j] <= t:
+                off = offsets_l[j]
+                if off == off:  # not a dropout (NaN)
+                    ts = times_l[j]
+                    xi, yi = sample_xy[j]
+                    add_range(links_l[j], ts, hypot(xi - x0x - vx * (ts - t_hold),
+                                                    yi - x0y - vy * (ts - t_hold)) + off)
+                j += 1
         truth.advance(t, command)
-        cmd = controller.update(t)
+        cmd = update(t)
         command = cmd.velocity
         agent0[tick] = truth.x0
-        nbrs[tick] = truth.neighbors(t)
         velocity[tick] = command
         status.append(cmd.status)
         if cmd.switched:
             switch_times.append(t)
         if sup is not None:
             g_hat[tick] = sup.g_hat.ravel()
+    tgrid_all = np.arange(ticks, dtype=float) * dt
+    nbrs[:] = truth.x_init[None, :, :] + truth.displacements(tgrid_all)[:, None, :]
     rel = nbrs - agent0[:, None, :]
     ranges_true = np.linalg.norm(rel, axis=2)
     err: FloatArray = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
