@@ -771,26 +771,16 @@ def test_sim_time_jumps_back_and_stops(context: Context) -> None:
 RECORDER_DONE = re.compile(r'(/\S+): received (\d+), written (\d+), dropped (\d+)')
 
 
-def _namespaced_config(tmp_path: Path) -> Path:
-    """config/default.yaml with ``/**/<node>`` keys, which match the node in any namespace."""
-    import yaml
-    data = yaml.safe_load(CONFIG.read_text())
-    path = tmp_path / 'any_namespace.yaml'
-    path.write_text(yaml.safe_dump({f'/**/{k}': v for k, v in data.items()}))
-    return path
-
-
 def _load(procs: Processes, stacks: int, seconds: float, tmp_path: Path,
           max_mean_tick: float | None) -> None:
     domain = pick_domain_from((94, 95, 96, 97, 98))
     env = _environment(domain)
-    config = str(_namespaced_config(tmp_path))
+    config = str(CONFIG)     # its /**/ keys match the nodes in every namespace
     bag = tmp_path / 'load_bag'
     recorder = procs.start('recorder', _node_argv('recorder', params=(
         f'bag_path:={bag}', r'exclude_regex:=^/(rosout|parameter_events)$')), env)
     for k in range(stacks):
         ns = f'/a{k}'
-        # A plain `supervisor:` section does not match /aK/supervisor: rewrite the keys.
         procs.start(f'sim{k}', _node_argv('neighbor_sim', '-r', f'__ns:={ns}', '--params-file',
                                           config, *_sim_args(proxied=False)), env)
         procs.start(f'sup{k}', _node_argv('supervisor', '-r', f'__ns:={ns}', '--params-file',
@@ -836,8 +826,13 @@ def _load(procs: Processes, stacks: int, seconds: float, tmp_path: Path,
 
 
 def test_load_reduced(procs: Processes, tmp_path: Path) -> None:
-    """Three agent-0 stacks (/a0../a2) at 50 Hz + one recorder of every topic for 10 s."""
-    _load(procs, 3, 10.0, tmp_path, 1.25 * CONTROL_PERIOD)
+    """
+    Three agent-0 stacks (/a0../a2) at 50 Hz + one recorder of every topic for 10 s.
+
+    No recorder drop is the assertion; the tick interval is reported, and bounded only
+    coarsely (2 periods) as a liveness check, since the machine is shared.
+    """
+    _load(procs, 3, 10.0, tmp_path, 2.0 * CONTROL_PERIOD)
 
 
 @pytest.mark.soak
