@@ -16,6 +16,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile
 from rclpy.serialization import serialize_message
+from ros_util import pick_test_domain
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
@@ -23,17 +24,8 @@ from formation_keeper.bag.play import play, qos_from_rclpy, qos_to_rclpy
 from formation_keeper.bag.writer import BagWriter, QosProfile
 from formation_keeper.core.errors import FormationKeeperError
 
-
-def _domain_id(candidates: tuple[int, ...]) -> int:
-    try:
-        from formation_keeper.launcher import pick_domain_from
-    except ImportError:
-        return candidates[0]
-    return pick_domain_from(candidates)
-
-
 pytestmark = pytest.mark.ros
-DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_PLAY') or _domain_id((84, 87, 90)))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_PLAY', (84, 87, 90))
 PREFIX = f'/fk_play_{os.getpid()}'
 T0 = 1_700_000_000_000_000_000
 SPACING = 0.05  # seconds between recorded Twist messages

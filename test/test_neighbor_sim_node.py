@@ -8,7 +8,7 @@ on a private ``Context``.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 import math
 import os
 from pathlib import Path
@@ -27,6 +27,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from ros_util import node_environment, Spinner  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
@@ -53,19 +54,14 @@ DISCOVERY_TIMEOUT = 15.0
 
 
 def _environment() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-    return env
+    return node_environment(DOMAIN_ID)
 
 
 def _xy(msg: PoseStamped) -> np.ndarray:
     return np.array([msg.pose.position.x, msg.pose.position.y])
 
 
-class Observer:
+class Observer(Spinner):
     """This test's node: records everything the simulator publishes, sends commands."""
 
     def __init__(self, context: Context) -> None:
@@ -91,18 +87,6 @@ class Observer:
         self.cmd = self.node.create_publisher(Twist, 'cmd_vel', 10)
         self.cmd_stamped = self.node.create_publisher(TwistStamped, 'cmd_vel_stamped', 10)
 
-    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        """Spin until ``predicate()`` holds or ``timeout`` s passed; return it."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.02)
-            if predicate():
-                return True
-        return predicate()
-
-    def spin_for(self, seconds: float) -> None:
-        """Spin for ``seconds``."""
-        self.spin_until(lambda: False, seconds)
 
     def agent0(self) -> PoseStamped:
         """The latest pose of agent 0."""

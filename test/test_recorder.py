@@ -22,6 +22,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from ros_util import pick_test_domain
 from rosbags import rosbag2, typesys
 from sensor_msgs.msg import Range
 
@@ -32,16 +33,8 @@ from formation_keeper.core.errors import FormationKeeperError
 REPO = Path(__file__).resolve().parents[1]
 
 
-def _domain_id(candidates: tuple[int, ...]) -> int:
-    try:
-        from formation_keeper.launcher import pick_domain_from
-    except ImportError:
-        return candidates[0]
-    return pick_domain_from(candidates)
-
-
 pytestmark = pytest.mark.ros
-DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_RECORDER') or _domain_id((83, 86, 89)))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RECORDER', (83, 86, 89))
 PREFIX = f'/fk_rec_{os.getpid()}'
 TYPESTORE = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
 DISCOVERY_TIMEOUT = 15.0

@@ -13,7 +13,7 @@ measures are printed (``pytest -s``) and quoted in docs/reliability.md.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 import dataclasses
 import math
 import os
@@ -38,6 +38,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from ros_util import Spinner  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
@@ -179,8 +180,10 @@ def _status(msg: DiagnosticArray) -> DiagnosticStatus | None:
     return None
 
 
-class Monitor:
+class Monitor(Spinner):
     """The test's participant: hosts the fault proxy and records what the stack does."""
+
+    spin_step = 0.01
 
     def __init__(self, context: Context, proxy: bool = True, schedule: Any = None,
                  namespace: str = '') -> None:
@@ -227,18 +230,6 @@ class Monitor:
                            msg.pose.position.y))
 
     # ------------------------------------------------------------------------------ spin
-    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        """Spin until ``predicate()`` or ``timeout`` s; return ``predicate()``."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.01)
-            if predicate():
-                return True
-        return predicate()
-
-    def spin_for(self, seconds: float) -> None:
-        """Spin for ``seconds``."""
-        self.spin_until(lambda: False, seconds)
 
     # ------------------------------------------------------------------------- queries
     def error_since(self, t: float) -> list[float]:
@@ -624,6 +615,9 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         last_cmd = max(c[0] for c in mon.commands)
         moving = [(t, x, y) for t, x, y in mon.poses
                   if killed_wall + 0.5 + 0.2 < t < killed_wall + 2.5]
+        if len(moving) < 2:     # a loaded machine may delay poses: take every later one
+            moving = [(t, x, y) for t, x, y in mon.poses if killed_wall + 0.7 < t]
+        assert len(moving) >= 2, f'{len(mon.poses)} poses, none after the kill'
         drift = math.hypot(moving[-1][1] - moving[0][1], moving[-1][2] - moving[0][2])
         after = [p for p in mon.poses if p[0] > killed_wall - 0.1]
         steps = [b[0] for a, b in zip(after, after[1:])

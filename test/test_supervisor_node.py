@@ -8,7 +8,7 @@ the in-process node lives on a private ``Context``.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 import math
 import os
 from pathlib import Path
@@ -31,6 +31,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
+from ros_util import Spinner  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
@@ -154,7 +155,7 @@ def test_bad_parameter_exits_non_zero_naming_it(parameter: str, value: str) -> N
 
 
 # ------------------------------------------------------------------------- live process
-class Harness:
+class Harness(Spinner):
     """This test's node: feeds ranges at RANGE_RATE, records cmd_vel and /diagnostics."""
 
     def __init__(self, context: Context) -> None:
@@ -195,18 +196,6 @@ class Harness:
             pub.publish(msg)
             self.last_sent[i] = time.monotonic()
 
-    def spin_until(self, predicate: Callable[[], bool], timeout: float) -> bool:
-        """Spin until ``predicate()`` holds or ``timeout`` s passed; return it."""
-        end = time.monotonic() + timeout
-        while time.monotonic() < end:
-            self.executor.spin_once(timeout_sec=0.02)
-            if predicate():
-                return True
-        return predicate()
-
-    def spin_for(self, seconds: float) -> None:
-        """Spin for ``seconds``."""
-        self.spin_until(lambda: False, seconds)
 
     def latest_status(self, since: float) -> DiagnosticStatus | None:
         """The last supervisor status received after ``since`` (monotonic s)."""

@@ -20,6 +20,8 @@ import pytest
 
 pytest.importorskip('rclpy')
 
+from ros_util import node_environment  # noqa: E402
+
 from formation_keeper.launcher import pick_domain_from  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -34,12 +36,7 @@ FINAL = re.compile(r'\[launcher\] final range error ([0-9.eE+-]+) m')
 
 
 def _environment() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0')
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-    return env
+    return node_environment(DOMAIN_ID)
 
 
 def _launcher_argv(duration: float, bag: Path | None, *extra: str) -> list[str]:
