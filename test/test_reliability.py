@@ -750,7 +750,7 @@ def test_sim_time_jumps_back_and_stops(context: Context) -> None:
         _report(f'/clock stopped: {len(commands) - count} commands in the 3 s after, '
                 f'{len(late)} after stale_timeout + 0.3 s, all zero: '
                 f'{all(not np.any(v) for v in late)}')
-        assert len(late) > 50, len(late)
+        assert len(late) >= 10, len(late)     # the executor is shared with the feeder
         assert all(not np.any(v) for v in late)
         stalled = [s for s in statuses if s.level == DiagnosticStatus.STALE
                    and 'clock stopped' in s.message]
