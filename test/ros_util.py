@@ -6,7 +6,7 @@ import os
 from pathlib import Path
 import sys
 import time
-from typing import Any, Callable
+from typing import Any, Callable, Iterator
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -50,3 +50,16 @@ class Spinner:
     def spin_for(self, seconds: float) -> None:
         """Spin for ``seconds``."""
         self.spin_until(lambda: False, seconds)
+
+
+def private_context(domain: int) -> Iterator[Any]:
+    """Yield a private rclpy Context on ``domain`` with localhost discovery; shut it down."""
+    import rclpy
+    from rclpy.context import Context
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
+    ctx = Context()
+    rclpy.init(args=[], context=ctx, domain_id=domain)
+    try:
+        yield ctx
+    finally:
+        rclpy.try_shutdown(context=ctx)

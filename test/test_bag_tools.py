@@ -15,6 +15,8 @@ import pytest
 
 pytest.importorskip('rclpy')
 
+from ros_util import node_environment  # noqa: E402
+
 from formation_keeper.launcher import pick_domain_from  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -23,12 +25,7 @@ DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_BAGTOOLS') or pick_domain_from
 
 
 def _env() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-    return env
+    return node_environment(DOMAIN_ID)
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:

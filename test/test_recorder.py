@@ -22,7 +22,7 @@ import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from ros_util import pick_test_domain
+from ros_util import node_environment, pick_test_domain
 from rosbags import rosbag2, typesys
 from sensor_msgs.msg import Range
 
@@ -44,12 +44,7 @@ LATCHED = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
 
 
 def _environment() -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(DOMAIN_ID), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1')
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
-    return env
+    return node_environment(DOMAIN_ID)
 
 
 class RecorderProcess:

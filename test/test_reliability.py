@@ -38,7 +38,7 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from ros_util import Spinner  # noqa: E402
+from ros_util import private_context, Spinner  # noqa: E402
 from rosgraph_msgs.msg import Clock  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
@@ -276,11 +276,7 @@ class Monitor(Spinner):
 @pytest.fixture(scope='module')
 def context() -> Iterator[Context]:
     """A private rclpy context on this module's domain, localhost only."""
-    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    ctx = Context()
-    rclpy.init(args=[], context=ctx, domain_id=DOMAIN_ID)
-    yield ctx
-    rclpy.try_shutdown(context=ctx)
+    yield from private_context(DOMAIN_ID)
 
 
 def _values(status: DiagnosticStatus) -> dict[str, str]:
