@@ -14,8 +14,6 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_keeper.core.linear import matrix_of
-
 FloatArray = NDArray[np.float64]
 
 
@@ -28,9 +26,3 @@ class CertaintyEquivalenceController:
     def rate(self, g_hat: FloatArray, z1: FloatArray, z2: FloatArray) -> FloatArray:
         """``u`` of eq. 27."""
         return np.linalg.pinv(g_hat) @ ((z1 + g_hat @ z2) @ self.k)
-
-    def matrix(self, g_hat: FloatArray, n_e: int) -> FloatArray:
-        """Row block ``K`` with ``u = K vec(Z_1, Z_2)`` for this ``Ĝ`` (2 x (2 n_e + 4))."""
-        m = n_e
-        return matrix_of(lambda z: self.rate(g_hat, z[:2 * m].reshape(m, 2),
-                                             z[2 * m:].reshape(2, 2)), 2 * m + 4)

@@ -2,22 +2,10 @@
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
-
-
-def matrix_of(fn: Callable[[FloatArray], FloatArray], dim_in: int) -> FloatArray:
-    """Matrix of a linear map ``fn`` on R^dim_in, built by applying it to the basis vectors."""
-    cols = []
-    for j in range(dim_in):
-        x = np.zeros(dim_in)
-        x[j] = 1.0
-        cols.append(np.asarray(fn(x), dtype=float).ravel())
-    return np.stack(cols, axis=1)
 
 
 def double_pole_gains(pole: float) -> tuple[FloatArray, FloatArray]:

@@ -456,7 +456,7 @@ class Supervisor:
         t = self._t_prev if t is None else t
         z1, z2 = self._z1, self._z2
         g_hat = self.logic.g_hat
-        e_hat = (z1 + g_hat @ z2) @ B
+        e_hat = self.estimator.readout(z1, z2, g_hat)
         ages = tuple(float(t - s.last_time) if math.isfinite(s.last_time) else math.inf
                      for s in self.links)
         return SupervisorState(
