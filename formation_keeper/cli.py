@@ -30,6 +30,16 @@ def _write_table(path: Path, columns: dict[str, Any]) -> None:
         np.savetxt(path, data, delimiter=',', header=','.join(names), comments='', fmt='%.9g')
 
 
+def _metrics_line(metrics: dict[str, Any]) -> str:
+    """One line of the metrics.json figures a person looks at first."""
+    conv = metrics['convergence_time_s']
+    return (f'converged: {metrics["converged"]}'
+            + (f' in {conv:.2f} s' if conv is not None else '')
+            + f'; steady RMS {metrics["steady_rms_range_error_m"]:.4f} m; '
+            f'final {metrics["final_range_error_m"]:.4f} m; switches {metrics["switches"]}; '
+            f'gated {metrics["gated_samples"]}')
+
+
 def cmd_simulate(args: argparse.Namespace) -> int:
     """Run a headless scenario and write metrics.json, a time series and a plot."""
     import dataclasses
@@ -77,12 +87,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
         print(f"warning: dwell_time {sf.supervisor.dwell_time} s is below the paper's "
               f'sufficient bound {bound:.3g} s for this parameter set (the bound is '
               'conservative; the default is chosen by measurement)', file=sys.stderr)
-    conv = metrics['convergence_time_s']
-    print(f'converged: {metrics["converged"]}'
-          + (f' in {conv:.2f} s' if conv is not None else '')
-          + f'; steady RMS {metrics["steady_rms_range_error_m"]:.4f} m; '
-          f'final {metrics["final_range_error_m"]:.4f} m; switches {metrics["switches"]}; '
-          f'gated {metrics["gated_samples"]}; {metrics["real_time_factor"]:.0f}x real time')
+    print(f'{_metrics_line(metrics)}; {metrics["real_time_factor"]:.0f}x real time')
     print(f'wrote {out / "metrics.json"}, {series}, {png}')
     return 0
 
@@ -181,12 +186,10 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     """Metrics and plots of a recorded run."""
     from formation_keeper.analysis.report import analyze
     metrics = analyze(args.bag, args.out, args.params, args.threshold)
-    conv = metrics['convergence_time_s']
-    print(f'from {metrics["metrics_source"]}: converged {metrics["converged"]}'
-          + (f' in {conv:.2f} s' if conv is not None else '')
-          + f'; final {metrics["final_range_error_m"]:.4f} m; steady RMS '
-          f'{metrics["steady_rms_range_error_m"]:.4f} m; switches {metrics["switches"]}; '
-          f'gated {metrics["gated_samples"]}')
+    print(f'from {metrics["metrics_source"]}: {_metrics_line(metrics)}')
+    if 'error' in metrics.get('replay', {}):
+        print(f'warning: no replay, so no switches or gate verdicts: '
+              f'{metrics["replay"]["error"]}', file=sys.stderr)
     print(f'wrote {Path(args.out) / "metrics.json"}, {Path(args.out) / "analysis.png"}')
     return 0
 
