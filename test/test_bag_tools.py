@@ -126,3 +126,34 @@ def test_foreign_and_truncated_files_are_clear_errors(recorded_bag: Path,
     params.write_text(CONFIG.read_text())
     proc = _cli('replay', str(empty), '--params', str(params), '--out', str(tmp_path / 'o'))
     assert proc.returncode == 2 and 'no range topics' in proc.stderr, proc.stderr
+
+
+def test_analyze_says_when_the_replay_fails(tmp_path: Path) -> None:
+    """A malformed input log: metrics from truth still, and a warning instead of silence."""
+    from geometry_msgs.msg import PoseStamped
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, String
+    import yaml
+
+    from formation_keeper.bag.writer import BagWriter
+    from formation_keeper.core.config import load_params_file
+    params = load_params_file(CONFIG)['supervisor']
+    writer = BagWriter(tmp_path / 'bad_log')
+    writer.add_topic('/supervisor/config', 'std_msgs/msg/String')
+    writer.add_topic('/supervisor/inputs', 'std_msgs/msg/Float64MultiArray')
+    writer.write('/supervisor/config', serialize_message(String(data=yaml.safe_dump(params))), 1)
+    writer.write('/supervisor/inputs',
+                 serialize_message(Float64MultiArray(data=[1.0, 2.0, 3.0])), 2)
+    for name in ('agent0', 'n1', 'n2', 'n3'):
+        writer.add_topic(f'/truth/{name}', 'geometry_msgs/msg/PoseStamped')
+        for k in range(20):
+            pose = PoseStamped()
+            pose.header.stamp.sec = k
+            pose.pose.position.x = float(k) if name == 'agent0' else 10.0 + k
+            writer.write(f'/truth/{name}', serialize_message(pose), 10 + k)
+    writer.close()
+    proc = _cli('analyze', str(tmp_path / 'bad_log'), '--out', str(tmp_path / 'o'))
+    assert proc.returncode == 0, proc.stderr
+    assert 'warning: no replay' in proc.stderr and 'input-log record' in proc.stderr
+    metrics = json.loads((tmp_path / 'o' / 'metrics.json').read_text())
+    assert metrics['metrics_source'] == 'truth' and 'error' in metrics['replay']

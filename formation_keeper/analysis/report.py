@@ -68,9 +68,11 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     range_topics = {n: _topic(reader.topics, f'range/{n}') for n in names}
     truth_topics = {n: _topic(reader.topics, f'truth/{n}') for n in ('agent0',) + names}
     replayed: ReplayResult | None = None
+    replay_error: str | None = None
     try:
         replayed = replay(bag, params_file)
-    except FormationKeeperError:
+    except FormationKeeperError as exc:
+        replay_error = str(exc)
         if not any(range_topics.values()) and not all(truth_topics.values()):
             raise FormationKeeperError(
                 f'bag {bag} has neither range topics (range/<name> for {", ".join(names)}) '
@@ -116,6 +118,9 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     metrics['bag'] = str(bag)
     if replayed is not None:
         metrics['replay'] = replayed.summary
+    else:
+        # Said, not swallowed: without the replay there are no switches or gate verdicts.
+        metrics['replay'] = {'error': replay_error}
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     residuals = None
     if replayed is not None and agent0 is not None and neighbors is not None:
