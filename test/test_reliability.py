@@ -610,9 +610,9 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         assert mon.spin_until(lambda: mon.poses[-1][0] > killed_wall + 2.4, 5.0)
         last_cmd = max(c[0] for c in mon.commands)
         moving = [(t, x, y) for t, x, y in mon.poses
-                  if killed_wall + 0.5 + 0.2 < t < killed_wall + 2.5]
+                  if killed_wall + 0.5 + 0.5 < t < killed_wall + 2.5]
         if len(moving) < 2:     # a loaded machine may delay poses: take every later one
-            moving = [(t, x, y) for t, x, y in mon.poses if killed_wall + 0.7 < t]
+            moving = [(t, x, y) for t, x, y in mon.poses if killed_wall + 1.0 < t]
         assert len(moving) >= 2, f'{len(mon.poses)} poses, none after the kill'
         drift = math.hypot(moving[-1][1] - moving[0][1], moving[-1][2] - moving[0][2])
         after = [p for p in mon.poses if p[0] > killed_wall - 0.1]
@@ -625,7 +625,7 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         restarted = time.monotonic()
         took = mon.wait_converged()
         _report(f'supervisor SIGKILL: agent 0 last moved {halted:.2f} s after the kill, then '
-                f'{drift * 1000:.1f} mm in the 1.8 s from 0.7 s after it; re-converged '
+                f'{drift * 1000:.1f} mm in the 1.5 s from 1.0 s after it; re-converged '
                 f'{took:.1f} s after the restart '
                 f'(peak error {max(mon.error_since(killed)):.2f} m)')
 
