@@ -207,7 +207,7 @@ class Monitor(Spinner):
         n.create_subscription(Float64MultiArray, 'supervisor/state', self._on_state, 50)
         n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         n.create_subscription(Float64, 'truth/range_error', self._on_error, 10)
-        n.create_subscription(PoseStamped, 'truth/agent0', self._on_pose, 10)
+        n.create_subscription(PoseStamped, 'truth/agent0', self._on_pose, 200)
 
     def _on_cmd(self, msg: Twist) -> None:
         self.commands.append((time.monotonic(), float(msg.linear.x), float(msg.linear.y)))
@@ -607,13 +607,16 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         sup.kill()
         killed, killed_wall = time.monotonic(), time.time()
         mon.spin_for(2.5)
-        assert mon.spin_until(lambda: mon.poses[-1][0] > killed_wall + 2.4, 5.0)
+
+        def after_watchdog() -> list[tuple[float, float, float]]:
+            # Poses stamped from 1.0 s after the kill (the base watchdog is 0.5 s). A loaded
+            # machine may starve the simulator's timer for a while: wait for enough of them.
+            return [(t, x, y) for t, x, y in mon.poses if killed_wall + 1.0 < t]
+        assert mon.spin_until(lambda: len(after_watchdog()) >= 5
+                              and mon.poses[-1][0] > killed_wall + 2.4, 15.0), \
+            f'{len(mon.poses)} poses, {len(after_watchdog())} from 1 s after the kill'
         last_cmd = max(c[0] for c in mon.commands)
-        moving = [(t, x, y) for t, x, y in mon.poses
-                  if killed_wall + 0.5 + 0.5 < t < killed_wall + 2.5]
-        if len(moving) < 2:     # a loaded machine may delay poses: take every later one
-            moving = [(t, x, y) for t, x, y in mon.poses if killed_wall + 1.0 < t]
-        assert len(moving) >= 2, f'{len(mon.poses)} poses, none after the kill'
+        moving = after_watchdog()
         drift = math.hypot(moving[-1][1] - moving[0][1], moving[-1][2] - moving[0][2])
         after = [p for p in mon.poses if p[0] > killed_wall - 0.1]
         steps = [b[0] for a, b in zip(after, after[1:])
@@ -625,9 +628,9 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         restarted = time.monotonic()
         took = mon.wait_converged()
         _report(f'supervisor SIGKILL: agent 0 last moved {halted:.2f} s after the kill, then '
-                f'{drift * 1000:.1f} mm in the 1.5 s from 1.0 s after it; re-converged '
-                f'{took:.1f} s after the restart '
-                f'(peak error {max(mon.error_since(killed)):.2f} m)')
+                f'{drift * 1000:.1f} mm from 1.0 s after it to '
+                f'{moving[-1][0] - killed_wall:.1f} s; re-converged {took:.1f} s after the '
+                f'restart (peak error {max(mon.error_since(killed)):.2f} m)')
 
         # 2. The simulator restarts (the truth starts over): STALE, then control resumes.
         assert sim.stop() in (0, -signal.SIGINT)
@@ -641,7 +644,8 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         assert mon.spin_until(lambda: any(t > back and s['status'] == OK_CODE
                                           for t, s in mon.states), STARTUP_TIMEOUT)
         resumed = min(t for t, s in mon.states if t > back and s['status'] == OK_CODE)
-        mon.spin_for(1.0)
+        # The new simulator's truth topic may be discovered after its ranges (a loaded host).
+        assert mon.spin_until(lambda: bool(mon.error_since(back)), STARTUP_TIMEOUT)
         first = mon.error_since(back)[0]
         _report(f'neighbor_sim restart: STALE {stale_at - gone:.2f} s after it stopped, OK '
                 f'{resumed - back:.1f} s after its restart; truth error restarts at '
