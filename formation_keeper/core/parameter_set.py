@@ -89,7 +89,9 @@ def ball_argmin(w12: FloatArray, w22: FloatArray, ball: Ball) -> FloatArray:
     # Newton on phi(nu) = 1/r - 1/sqrt(psi(nu)), psi = sum beta_j / (s_j + nu)^2.
     nu = max(0.0, float(np.sqrt(beta.sum())) / r - smax) if smax > 0 else \
         float(np.sqrt(beta.sum())) / r
-    nu = max(nu, 0.0)
+    # Hard case: psi >= beta_zero / nu^2, so the root is at least sqrt(beta_zero) / r; starting
+    # there keeps nu off 0, where psi is infinite (Newton on the concave phi climbs from below).
+    nu = max(nu, float(np.sqrt(np.sum(beta[zero]))) / r, 0.0)
     for _ in range(SECULAR_MAX_ITER):
         den = s + nu
         den = np.maximum(den, 1e-300)
@@ -107,6 +109,85 @@ def ball_argmin(w12: FloatArray, w22: FloatArray, ball: Ball) -> FloatArray:
     return c - (b / (s + nu)) @ v.T
 
 
+def balls_argmin(w12: FloatArray, w22: FloatArray, centers: FloatArray,
+                 radii: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """
+    :func:`ball_argmin` over K balls at once: the minimisers of ``M(X, .)`` (eq. 29) per ball.
+
+    ``centers`` is (K, n_e, 2) and ``radii`` (K,). Returns the (K, n_e, 2) minimisers and their
+    objective values (eq. 29 without its offset, as :func:`objective`). The Hessian of eq. 29
+    in ``P`` is ``P -> 2 P X_22`` for every ball, so one eigendecomposition ``X_22 = V S V^T``
+    serves all K trust-region sub-problems; ``B_k = (X_12 + C_k X_22) V``, the ``nu = 0`` test
+    and the Newton iteration on the secular equation run for all balls together, with the
+    arithmetic, the hard case and the safeguards of :func:`ball_argmin`. A ball whose minimiser
+    or value comes out non-finite (a degenerate start, ``nu = 0`` on a zero eigenvalue) is
+    solved again by :func:`ball_argmin` itself, so the two always agree.
+    """
+    n_balls = int(radii.shape[0])
+    size = int(np.prod(centers.shape[1:]))
+    add = np.add.reduce
+    s, v = np.linalg.eigh(0.5 * (w22 + w22.T))
+    s = np.maximum(s, 0.0)
+    smax = float(s[-1]) if s.size else 0.0
+    zero = s <= HARD_CASE_RTOL * max(smax, 1e-300)
+    with np.errstate(divide='ignore', invalid='ignore', over='ignore'):
+        b = (w12 + centers @ w22) @ v
+        beta = add(b * b, axis=1)
+        total = add(beta, axis=1)
+        # Hard case: a zero eigenvalue of X_22 with a nonzero component of B (ball_argmin).
+        hard = np.logical_or.reduce(zero & (beta > 1e-30 * np.maximum(total, 1e-300)[:, None]),
+                                    axis=1)
+        inv = np.where(zero, 0.0, 1.0 / s)
+        # nu = 0: the minimum-norm unconstrained minimiser, where it lies in the ball.
+        interior = ~hard & (add(beta * inv * inv, axis=1) <= radii * radii)
+        scaled = b * (interior[:, None] * inv)[:, None, :]
+        newton = np.flatnonzero(~interior & (radii > 0.0))
+        if newton.size:
+            nu = _secular_newton(s, smax, beta[newton], total[newton], radii[newton], zero)
+            scaled[newton] = b[newton] / (s + nu[:, None])[:, None, :]
+        p = centers - scaled @ v.T
+        vals = (2.0 * add((w12 * p).reshape(n_balls, size), axis=1)
+                + add(((p @ w22) * p).reshape(n_balls, size), axis=1))
+    if not np.isfinite(vals).all():
+        for k in np.flatnonzero(~np.isfinite(vals)):
+            p[k] = ball_argmin(w12, w22, Ball(centers[k], float(radii[k])))
+            vals[k] = objective(w12, w22, p[k])
+    return p, vals
+
+
+def _secular_newton(s: FloatArray, smax: float, beta: FloatArray, total: FloatArray,
+                    radii: FloatArray, zero: NDArray[np.bool_]) -> FloatArray:
+    """
+    Roots ``nu >= 0`` of ``phi(nu) = 1/r - 1/sqrt(psi(nu))``, one per row of ``beta``.
+
+    ``psi(nu) = sum_j beta_j / (s_j + nu)^2`` is ``||P(nu) - C||_F^2`` of the eq. 29
+    sub-problem. Newton's method (Moré-Sorensen) with :func:`ball_argmin`'s start, step floor
+    ``0.5 nu``, stopping rule and floating-point operations; each row is frozen once it has
+    converged (a NaN iterate counts as converged), after at most ``SECULAR_MAX_ITER`` steps.
+    """
+    add = np.add.reduce
+    root = np.sqrt(total) / radii
+    nu = np.maximum(root - smax, 0.0) if smax > 0 else root
+    # The hard-case floor of ball_argmin: the root is at least sqrt(beta_zero) / r.
+    nu = np.maximum(nu, np.sqrt(np.add.reduce(beta * zero, axis=1)) / radii)
+    inv_r = 1.0 / radii
+    active = np.ones(nu.shape, dtype=bool)
+    for _ in range(SECULAR_MAX_ITER):
+        den = np.maximum(s + nu[:, None], 1e-300)
+        psi = add(beta / den**2, axis=1)
+        norm = np.sqrt(psi)
+        dpsi = -2.0 * add(beta / den**3, axis=1)
+        phi = inv_r - 1.0 / norm
+        dphi = 0.5 * dpsi / (psi * norm)
+        nu_new = np.maximum(nu - phi / dphi, 0.5 * nu)
+        going = np.abs(nu_new - nu) > SECULAR_RTOL * np.maximum(nu, 1e-12)
+        nu = np.where(active, nu_new, nu)
+        active &= going
+        if not active.any():
+            break
+    return nu
+
+
 def unconstrained_argmin(w12: FloatArray, w22: FloatArray) -> FloatArray:
     """The paper's "ignore singularity" minimiser ``-X_12 X_22^{-1}`` (pseudo-inverse)."""
     return -w12 @ np.linalg.pinv(w22)
@@ -116,7 +197,9 @@ class ParameterSet:
     """
     A union of nonsingular Frobenius balls, or the unconstrained set (``balls`` empty).
 
-    ``nominal`` is where the estimate starts (the nominal G at the nominal heading).
+    ``nominal`` is where the estimate starts (the nominal G at the nominal heading). The ball
+    centres and radii are also kept stacked, (K, n_e, 2) and (K,), for :meth:`argmin`; they are
+    restacked if ``balls`` is replaced or changes length.
     """
 
     def __init__(self, balls: list[Ball], nominal: FloatArray, unconstrained: bool = False,
@@ -135,6 +218,17 @@ class ParameterSet:
         self.nominal = np.array(nominal, dtype=float)
         self.unconstrained = unconstrained
         self.geometry = geometry
+        self._stack_balls()
+
+    def _stack_balls(self) -> None:
+        """Stack the ball centres (K, n_e, 2) and radii (K,) of ``self.balls``."""
+        self._stacked_for = self.balls
+        self._stacked_len = len(self.balls)
+        if self.balls:
+            self._centers = np.stack([np.asarray(b.center, dtype=float) for b in self.balls])
+        else:
+            self._centers = np.zeros((0, *self.nominal.shape))
+        self._radii = np.array([float(b.radius) for b in self.balls], dtype=float)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -155,19 +249,26 @@ class ParameterSet:
         """
         Return ``(P_X, M(X, P_X) - tr X_11)``: the exact minimiser over the set (eq. 29).
 
-        One trust-region solve per ball, keeping the best; never a general optimiser.
+        One trust-region solve per ball, all balls at once (:func:`balls_argmin`, one
+        eigendecomposition of ``X_22``), keeping the best: the first ball with the smallest
+        value, as a loop of :func:`ball_argmin` over the balls would; never a general optimiser.
+        The value returned is :func:`objective` of ``P_X``.
         """
         if self.unconstrained:
             p = unconstrained_argmin(w12, w22)
             return p, objective(w12, w22, p)
-        best_p = self.balls[0].center
-        best = math.inf
-        for ball in self.balls:
-            p = ball_argmin(w12, w22, ball)
-            val = objective(w12, w22, p)
-            if val < best:
-                best, best_p = val, p
-        return best_p, best
+        if self.balls is not self._stacked_for or len(self.balls) != self._stacked_len:
+            self._stack_balls()
+        ps, vals = balls_argmin(w12, w22, self._centers, self._radii)
+        k = int(vals.argmin())
+        if math.isnan(vals[k]):
+            # argmin stops at the first NaN; a NaN ball is never the best (as in the loop).
+            vals = np.where(np.isnan(vals), math.inf, vals)
+            k = int(vals.argmin())
+        if not vals[k] < math.inf:
+            return self.balls[0].center, math.inf
+        p = ps[k].copy()
+        return p, objective(w12, w22, p)
 
 
 def heading_cover(geometry: NominalGeometry, nominal_heading: float, half_width: float,
