@@ -11,6 +11,7 @@ import pytest
 from formation_keeper.core.geometry import rotation
 from formation_keeper.core.scenario import formation_scenario
 from formation_keeper.core.simulate import simulate
+from formation_keeper.core.supervisor import Supervisor
 
 
 def random_triangle(rng: np.random.Generator) -> np.ndarray:
@@ -38,9 +39,15 @@ def fitted_rate(t: np.ndarray, dist: np.ndarray, lo: float, hi: float) -> float:
 CASES = list(range(8))
 
 
+@pytest.mark.parametrize('fine', [False, True], ids=['paper_gains', 'fine_mode'])
 @pytest.mark.parametrize('case', CASES)
-def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int) -> None:
-    """Claim 1: with no errors, x_0 -> x* at least as fast as exp(-lambda_0 t), to < 1e-4 m."""
+def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: bool) -> None:
+    """
+    Claim 1: with no errors, x_0 -> x* at least as fast as exp(-lambda_0 t), to < 1e-4 m.
+
+    With the paper's constant gains (no fine mode), at the rate lambda_0; with the gain
+    schedule of the defaults, the last metres are covered with the fine gains, at their rate.
+    """
     rng = np.random.default_rng(100 + case)
     shape = random_triangle(rng)
     target = shape.mean(axis=0) + rotation(rng.uniform(0, 2 * math.pi)) @ [rng.uniform(3, 6), 0]
@@ -48,12 +55,16 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int) -> Non
         shape, target, orientation=rng.uniform(-math.pi, math.pi), offset=rng.uniform(-20, 20, 2),
         velocity=rng.uniform(-0.5, 0.5, 2), start_distance=rng.uniform(1.0, 15.0),
         start_bearing=rng.uniform(0, 2 * math.pi), heading=rng.uniform(-math.pi, math.pi),
-        supervisor_overrides={'max_speed': 0.0})
-    res = simulate(scn, sup, 80.0, track_target=True)
+        supervisor_overrides={'max_speed': 0.0,
+                              **({} if fine else {'fine_estimator_margin': 0.0})})
+    controller = Supervisor(sup)
+    res = simulate(scn, sup, 80.0, controller=controller, track_target=True)
     dist = np.linalg.norm(res.agent0 - res.target, axis=1)
     assert dist[-1] < 1e-4
     rate = fitted_rate(res.t, dist, 1e-8, 1e-1)
-    assert rate >= sup.convergence_rate, f'fitted rate {rate:.3f} < lambda_0'
+    lambda0 = sup.fine_convergence_rate if fine else sup.convergence_rate
+    assert rate >= lambda0, f'fitted rate {rate:.3f} < lambda_0 = {lambda0}'
+    assert controller.fine_mode == fine
     assert res.metrics['ghat_stayed_in_parameter_set']
 
 

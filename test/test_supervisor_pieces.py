@@ -205,11 +205,19 @@ def test_jittered_steps_use_an_exact_taylor_correction() -> None:
     """Timer jitter: T(h) from the nominal step plus a Taylor term equals expm to 1e-13."""
     cfg = SupervisorConfig.from_params(TRIANGLE)
     sup = Supervisor(cfg)
-    mat, sat = sup._row_matrices()
-    for h in (0.0201, 0.0193, 0.021, 0.02):
-        tr = sup._transition(h)
-        np.testing.assert_allclose(tr.both[:, 6:], expm(mat * h), atol=1e-13)
-        np.testing.assert_allclose(tr.both[:, :6], expm(mat * h / 2), atol=1e-13)
-        np.testing.assert_allclose(tr.sat_both[:, 3:], expm(sat * h), atol=1e-13)
-    far = sup._transition(0.5)
-    np.testing.assert_allclose(far.both[:, 6:], expm(mat * 0.5), atol=1e-12)
+    for gains in (sup.coarse, sup.fine):
+        assert gains is not None
+        mat, sat = gains.mats
+        for h in (0.0201, 0.0193, 0.021, 0.02):
+            tr = gains.transition(h)
+            full, half = expm(mat * h), expm(mat * h / 2)
+            np.testing.assert_allclose(tr.step[:, :6], full, atol=1e-13)
+            np.testing.assert_allclose(tr.half, half, atol=1e-13)
+            # phi columns: Z_1 b - e (x[0] - x[2]) and Z_2 b (x[3]) at 0, h/2, h.
+            for j, t_mat in enumerate((np.eye(6), half, full)):
+                np.testing.assert_allclose(tr.step[:, 6 + j], t_mat[:, 0] - t_mat[:, 2],
+                                           atol=1e-13)
+                np.testing.assert_allclose(tr.step[:, 9 + j], t_mat[:, 3], atol=1e-13)
+            np.testing.assert_allclose(tr.sat_both[:, 3:], expm(sat * h), atol=1e-13)
+        far = gains.transition(0.5)
+        np.testing.assert_allclose(far.step[:, :6], expm(mat * 0.5), atol=1e-12)

@@ -8,7 +8,11 @@ that cheats sees only what its docstring says it knows:
 * ``oracle`` (:class:`OracleController`): the relative neighbour positions, the formation
   velocity and its own heading -- the information limit;
 * ``extremum_seeking`` (:class:`ExtremumSeekingController`): only the ranges, like the
-  supervisor, and no model at all (sinusoidal dither on ``J = sum_i (y_i^2 - d_i^2)^2``).
+  supervisor, and no model at all (sinusoidal dither on ``J = sum_i (y_i^2 - d_i^2)^2``);
+* ``ekf`` (:class:`EkfController`): what the supervisor knows (the ranges, the desired
+  distances, the nominal shape, the heading prior, its own commands) in a bank of extended
+  Kalman filters of agent 0's position, heading and the formation velocity, with
+  certainty-equivalence control.
 
 ``supervisor`` is the product itself (:class:`formation_keeper.core.supervisor.Supervisor`).
 """
@@ -17,6 +21,7 @@ from __future__ import annotations
 
 from typing import Callable
 
+from formation_keeper.baselines.ekf import EkfController, EkfTuning
 from formation_keeper.baselines.extremum_seeking import EsTuning, ExtremumSeekingController
 from formation_keeper.baselines.oracle import OracleController
 from formation_keeper.core.config import SupervisorConfig
@@ -38,11 +43,16 @@ def _extremum_seeking(truth: Truth, config: SupervisorConfig) -> Controller:
     return ExtremumSeekingController(config)
 
 
+def _ekf(truth: Truth, config: SupervisorConfig) -> Controller:
+    return EkfController(config)
+
+
 #: Controller name -> factory ``(truth, supervisor_config) -> controller``.
 CONTROLLERS: dict[str, Callable[[Truth, SupervisorConfig], Controller]] = {
     'supervisor': _supervisor,
     'oracle': _oracle,
     'extremum_seeking': _extremum_seeking,
+    'ekf': _ekf,
 }
 
 
@@ -56,5 +66,5 @@ def make_controller(name: str, truth: Truth, config: SupervisorConfig) -> Contro
     return factory(truth, config)
 
 
-__all__ = ['CONTROLLERS', 'EsTuning', 'ExtremumSeekingController', 'OracleController',
-           'make_controller']
+__all__ = ['CONTROLLERS', 'EkfController', 'EkfTuning', 'EsTuning', 'ExtremumSeekingController',
+           'OracleController', 'make_controller']

@@ -90,6 +90,21 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('convergence_rate', DOUBLE, 0.2, '1/s',
           'lambda_0 in (0, lambda): forgetting rate of the monitor (eq. 28) and the '
           'guaranteed closed-loop rate.', 1e-4, 100.0),
+    _spec('fine_estimator_margin', DOUBLE, 0.12, '1/s',
+          'lambda of the fine mode (gain schedule, beyond the paper): used near the target, '
+          'where it lets less range noise through; 0 = no fine mode.', 0.0, 100.0),
+    _spec('fine_convergence_rate', DOUBLE, 0.04, '1/s',
+          'lambda_0 of the fine mode, below fine_estimator_margin.', 1e-4, 100.0),
+    _spec('fine_enter_radius', DOUBLE, 0.2, 'm',
+          'The fine mode starts once the low-passed offset estimate |G-hat^+ e| has stayed '
+          'below this for fine_hold_time.', 0.0, 100.0),
+    _spec('fine_exit_radius', DOUBLE, 0.6, 'm',
+          "The paper's gains return as soon as the offset estimate exceeds this.",
+          0.0, 1000.0),
+    _spec('fine_hold_time', DOUBLE, 2.0, 's',
+          'How long the offset estimate must stay inside fine_enter_radius.', 0.0, 1000.0),
+    _spec('fine_filter_time', DOUBLE, 1.0, 's',
+          'Time constant of the low-pass filter on the offset estimate.', 1e-3, 1000.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
           'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
     _spec('computation_time', DOUBLE, 0.1, 's',
@@ -313,6 +328,12 @@ class SupervisorConfig:
     max_speed: float = 2.0
     estimator_margin: float = 0.6
     convergence_rate: float = 0.2
+    fine_estimator_margin: float = 0.12
+    fine_convergence_rate: float = 0.04
+    fine_enter_radius: float = 0.2
+    fine_exit_radius: float = 0.6
+    fine_hold_time: float = 2.0
+    fine_filter_time: float = 1.0
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0
@@ -357,6 +378,15 @@ class SupervisorConfig:
         if v['convergence_rate'] >= v['estimator_margin']:
             raise ConfigError('convergence_rate', f'lambda_0 = {v["convergence_rate"]} must be '
                               f'below estimator_margin lambda = {v["estimator_margin"]}')
+        if v['fine_estimator_margin'] > 0.0:
+            if v['fine_convergence_rate'] >= v['fine_estimator_margin']:
+                raise ConfigError('fine_convergence_rate', f'lambda_0 of the fine mode = '
+                                  f'{v["fine_convergence_rate"]} must be below '
+                                  f'fine_estimator_margin = {v["fine_estimator_margin"]} '
+                                  '(or set fine_estimator_margin to 0: no fine mode)')
+            if v['fine_exit_radius'] <= v['fine_enter_radius']:
+                raise ConfigError('fine_exit_radius', f'must exceed fine_enter_radius '
+                                  f'({v["fine_enter_radius"]} m), or the modes would chatter')
         if v['computation_time'] > v['dwell_time']:
             raise ConfigError('computation_time', f'tau_C = {v["computation_time"]} s must not '
                               f'exceed dwell_time tau_D = {v["dwell_time"]} s')

@@ -30,7 +30,7 @@ from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.controller import CertaintyEquivalenceController
 from formation_keeper.core.estimator import MultiEstimator
 from formation_keeper.core.gate import RangeGate
-from formation_keeper.core.geometry import error_dim, error_vector
+from formation_keeper.core.geometry import error_dim
 from formation_keeper.core.linear import B, C, double_pole_gains
 from formation_keeper.core.monitor import Monitor
 from formation_keeper.core.parameter_set import build_parameter_set, dwell_time_bound
@@ -113,16 +113,107 @@ class SupervisorState:
     link_ages: tuple[float, ...]
     links: tuple[LinkStats, ...]
     saturated: bool
+    fine_mode: bool = False
 
 
 @dataclass
 class _RowTransition:
     """Transition matrices of the row system over ``h`` (see ``Supervisor._transition``)."""
 
-    both: FloatArray       # [T(h/2) | T(h)], 6 x 12, row convention x(t) = x(0) T(t)
-    sat_both: FloatArray   # the same for the saturated row system [z_2, ubar], 3 x 6
+    step: FloatArray       # [T(h) | phi columns], 6 x 12 (see Supervisor._integrate)
+    half: FloatArray       # T(h/2), 6 x 6, row convention x(t) = x(0) T(t)
+    sat_both: FloatArray   # [S(h/2) | S(h)] of the saturated row system [z_2, ubar], 3 x 6
     weights: FloatArray    # Simpson weights at 0, h/2, h with the forgetting folded in
     decay: float           # exp(-2 lambda_0 h)
+
+
+class _Gains:
+    """
+    One set of design constants and everything derived from it (row generators, transitions).
+
+    The supervisor holds one set for the paper's design (``coarse``) and, when the fine mode is
+    configured, a second with a smaller lambda and lambda_0 for holding the station (see
+    :meth:`Supervisor._schedule`).
+    """
+
+    def __init__(self, n_e: int, margin: float, rate: float, h0: float) -> None:
+        self.margin = margin
+        self.rate = rate
+        self.f, self.k = double_pole_gains(POLE_FACTOR * margin)
+        self.estimator = MultiEstimator(n_e, self.f)
+        self.controller = CertaintyEquivalenceController(self.k)
+        self.mats = _row_matrices(self.estimator.a, self.f, self.k)
+        self.mat_norm = max(float(np.linalg.norm(m, 2)) for m in self.mats)
+        self.h0 = h0
+        self.nominal: _RowTransition | None = None
+        self.cache: OrderedDict[float, _RowTransition] = OrderedDict()
+
+    def transition(self, h: float) -> _RowTransition:
+        """
+        Exact transition of the row systems over ``h`` and ``h / 2`` (cached per step length).
+
+        A control timer jitters, so most steps differ slightly from the nominal period ``h_0``:
+        their transition is ``T(h_0/2) exp(M (h - h_0)/2)`` with the small exponential summed
+        as a Taylor series to :data:`TAYLOR_TERMS` terms (``||M (h - h_0)/2|| <= 0.1`` keeps the
+        truncation below 1e-16 relative), so jitter costs a few small products, not an
+        ``expm``. Steps further from ``h_0`` get their own ``expm``.
+        """
+        if h == self.h0 and self.nominal is not None:
+            return self.nominal
+        tr = self.cache.get(h)
+        if tr is not None:
+            return tr
+        mat, sat = self.mats
+        delta = 0.5 * (h - self.h0)
+        if h != self.h0 and abs(delta) * self.mat_norm <= TAYLOR_RADIUS:
+            base = self.transition(self.h0)
+            tr = self._make(h, base.half @ _expm_taylor(mat, delta),
+                            base.sat_both[:, :3] @ _expm_taylor(sat, delta))
+        else:
+            tr = self._make(h, expm(mat * (0.5 * h)), expm(sat * (0.5 * h)))
+        if h == self.h0:
+            self.nominal = tr
+            return tr
+        self.cache[h] = tr
+        if len(self.cache) > CACHE_SIZE:
+            self.cache.popitem(last=False)
+        return tr
+
+    def _make(self, h: float, half: FloatArray, sat_half: FloatArray) -> _RowTransition:
+        decay = math.exp(-2.0 * self.rate * h)
+        weights = np.array([decay, 4.0 * math.exp(-self.rate * h), 1.0]) * (h / 6.0)
+        full = half @ half
+        # The monitor's phi (eq. 28) at 0, h/2 and h is linear in the row state: for a row of
+        # Z_1 (with its e) Z_1 b - e = x[0] - x[2]; for a row of the controller system
+        # Z_2 b = x[3]. Their columns follow T(h), so one product gives both.
+        phi_z1 = np.column_stack([m[:, 0] - m[:, 2] for m in (np.eye(6), half, full)])
+        phi_z2 = np.column_stack([m[:, 3] for m in (np.eye(6), half, full)])
+        return _RowTransition(np.hstack([full, phi_z1, phi_z2]), half,
+                              np.hstack([sat_half, sat_half @ sat_half]), weights, decay)
+
+
+def _row_matrices(a: FloatArray, f: FloatArray, k: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """
+    Generators of the row systems (row convention ``x' = x M``).
+
+    ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``: ``w' = w A + eps f`` (a row of
+    ``Ĝ^+ Z_1``, eq. 25, with ``eps`` the held row of ``Ĝ^+ e``),
+    ``z_2' = z_2 (A + k c) + w k c`` (eqs. 26-27), ``u_0' = (w + z_2) k`` (eqs. 27, 11).
+    Rows of ``Z_1`` with their ``e_i`` use the first three columns. The saturated system
+    is ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c`` (Sec. 6).
+    """
+    kc = np.outer(k, C)
+    mat = np.zeros((6, 6))
+    mat[0:2, 0:2] = a
+    mat[2, 0:2] = f
+    mat[0:2, 3:5] = kc
+    mat[3:5, 3:5] = a + kc
+    mat[0:2, 5] = k
+    mat[3:5, 5] = k
+    sat = np.zeros((3, 3))
+    sat[0:2, 0:2] = a
+    sat[2, 0:2] = C
+    return mat, sat
 
 
 class Supervisor:
@@ -138,19 +229,17 @@ class Supervisor:
         self.n = config.n
         self.n_e = error_dim(config.n)
         self.desired = np.array(config.desired_distances)
+        self._desired_sq = [d * d for d in config.desired_distances]
         self.pset = build_parameter_set(config)
-        pole = POLE_FACTOR * config.estimator_margin
-        self.f, self.k = double_pole_gains(pole)
-        self.estimator = MultiEstimator(self.n_e, self.f)
-        self.controller = CertaintyEquivalenceController(self.k)
+        h0 = 1.0 / config.control_rate
+        self.coarse = _Gains(self.n_e, config.estimator_margin, config.convergence_rate, h0)
+        self.fine = (_Gains(self.n_e, config.fine_estimator_margin,
+                            config.fine_convergence_rate, h0)
+                     if config.fine_estimator_margin > 0.0 else None)
+        self.gains = self.coarse
         self.monitor = Monitor(self.n_e, config.convergence_rate)
         self.logic = DwellTimeSwitching(self.pset, config.dwell_time, config.computation_time,
                                         config.switch_hysteresis)
-        self._cache: OrderedDict[float, _RowTransition] = OrderedDict()
-        self._mats = self._row_matrices()
-        self._mat_norm = max(float(np.linalg.norm(m, 2)) for m in self._mats)
-        self._h0 = 1.0 / config.control_rate
-        self._nominal: _RowTransition | None = None
         self.gates = [RangeGate(config.gate_floor, config.gate_sigmas, config.gate_rate,
                                 config.gate_reset_count, config.gate_enabled)
                       for _ in range(self.n)]
@@ -165,6 +254,7 @@ class Supervisor:
         self._u0 = np.zeros(2)
         self._e = np.zeros(m)
         self._rows = np.zeros((m + 2, 6))
+        self._phis = np.zeros((m + 2, 3))
         self.monitor.w = np.zeros((m + 2, m + 2))
         self.logic.reset()
         self._g_pinv = np.linalg.pinv(self.logic.g_hat)
@@ -174,12 +264,17 @@ class Supervisor:
         self._brake = False
         self._sat_since = math.nan
         self._sat_error = math.inf
-        self._last_rate = np.zeros(2)
+        self._rate_from: tuple[FloatArray, float] | None = None
         self._status = WAITING
+        self._set_gains(self.coarse)
+        # Low-passed estimate of agent 0's offset from the target, Ĝ^+ e (see _schedule).
+        self._offset: tuple[float, float] = (math.nan, math.nan)
+        self._near_since = math.nan
         if clear_counters:
             self.links = [LinkStats() for _ in range(self.n)]
             self.time_resets = 0
             self.guard_brakes = 0
+            self.mode_changes = 0
         else:
             for s in self.links:
                 s.last_time = -math.inf
@@ -203,10 +298,46 @@ class Supervisor:
         """Copies of ``(Z_1, Z_2)`` of the multi-estimator (eqs. 25-26)."""
         return self._z1.copy(), self._z2.copy()
 
-    def dwell_time_bound(self) -> float:
-        """Smallest ``tau_D`` meeting the paper's condition for this P, lambda, lambda_0."""
-        return dwell_time_bound(self.pset, self.estimator.a, B, self.f, self.k,
-                                np.array([0.0, 1.0]), self.config.convergence_rate)
+    @property
+    def estimator(self) -> MultiEstimator:
+        """The multi-estimator of the gains in use (eqs. 25-26)."""
+        return self.gains.estimator
+
+    @property
+    def controller(self) -> CertaintyEquivalenceController:
+        """The certainty-equivalence controller of the gains in use (eq. 27)."""
+        return self.gains.controller
+
+    @property
+    def f(self) -> FloatArray:
+        """Estimator gain row ``f`` of the gains in use (``A = A_0 - b f``)."""
+        return self.gains.f
+
+    @property
+    def k(self) -> FloatArray:
+        """Controller gain column ``k`` of the gains in use (eq. 27)."""
+        return self.gains.k
+
+    @property
+    def fine_mode(self) -> bool:
+        """Whether the fine (station-keeping) gains are in use."""
+        return self.gains is self.fine
+
+    def dwell_time_bound(self, fine: bool = False) -> float:
+        """
+        Smallest ``tau_D`` meeting the paper's condition for this P, lambda, lambda_0.
+
+        ``fine`` asks for the fine mode's constants (``nan`` when there is no fine mode).
+        """
+        gains = self.fine if fine else self.coarse
+        if gains is None:
+            return math.nan
+        return dwell_time_bound(self.pset, gains.estimator.a, B, gains.f, gains.k,
+                                np.array([0.0, 1.0]), gains.rate)
+
+    def _set_gains(self, gains: _Gains) -> None:
+        self.gains = gains
+        self.monitor.lambda0 = gains.rate
 
     # ----------------------------------------------------------------------------- input
     def add_range(self, link: int, t: float, value: float, stamp: float = 0.0) -> str:
@@ -245,94 +376,30 @@ class Supervisor:
         stats.held = held
         return 'accepted'
 
-    # ---------------------------------------------------------------------- discretisation
-    def _row_matrices(self) -> tuple[FloatArray, FloatArray]:
-        """
-        Generators of the row systems (row convention ``x' = x M``).
-
-        ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``: ``w' = w A + eps f`` (a row of
-        ``Ĝ^+ Z_1``, eq. 25, with ``eps`` the held row of ``Ĝ^+ e``),
-        ``z_2' = z_2 (A + k c) + w k c`` (eqs. 26-27), ``u_0' = (w + z_2) k`` (eqs. 27, 11).
-        Rows of ``Z_1`` with their ``e_i`` use the first three columns. The saturated system
-        is ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c`` (Sec. 6).
-        """
-        a, f, k = self.estimator.a, self.estimator.f, self.controller.k
-        kc = np.outer(k, C)
-        mat = np.zeros((6, 6))
-        mat[0:2, 0:2] = a
-        mat[2, 0:2] = f
-        mat[0:2, 3:5] = kc
-        mat[3:5, 3:5] = a + kc
-        mat[0:2, 5] = k
-        mat[3:5, 5] = k
-        sat = np.zeros((3, 3))
-        sat[0:2, 0:2] = a
-        sat[2, 0:2] = C
-        return mat, sat
-
-    def _transition(self, h: float) -> _RowTransition:
-        """
-        Exact transition of the row systems over ``h`` and ``h / 2`` (cached per step length).
-
-        A control timer jitters, so most steps differ slightly from the nominal period ``h_0``:
-        their transition is ``T(h_0/2) exp(M (h - h_0)/2)`` with the small exponential summed
-        as a Taylor series to :data:`TAYLOR_TERMS` terms (``||M (h - h_0)/2|| <= 0.1`` keeps the
-        truncation below 1e-16 relative), so jitter costs a few small products, not an
-        ``expm``. Steps further from ``h_0`` get their own ``expm``.
-        """
-        if h == self._h0 and self._nominal is not None:
-            return self._nominal
-        tr = self._cache.get(h)
-        if tr is not None:
-            return tr
-        mat, sat = self._mats
-        delta = 0.5 * (h - self._h0)
-        if h != self._h0 and abs(delta) * self._mat_norm <= TAYLOR_RADIUS:
-            base = self._transition(self._h0)
-            tr = self._make_transition(h, base.both[:, :6] @ _expm_taylor(mat, delta),
-                                       base.sat_both[:, :3] @ _expm_taylor(sat, delta))
-        else:
-            tr = self._make_transition(h, expm(mat * (0.5 * h)), expm(sat * (0.5 * h)))
-        if h == self._h0:
-            self._nominal = tr
-            return tr
-        self._cache[h] = tr
-        if len(self._cache) > CACHE_SIZE:
-            self._cache.popitem(last=False)
-        return tr
-
-    def _make_transition(self, h: float, half: FloatArray,
-                         sat_half: FloatArray) -> _RowTransition:
-        lam0 = self.config.convergence_rate
-        decay = math.exp(-2.0 * lam0 * h)
-        weights = np.array([decay, 4.0 * math.exp(-lam0 * h), 1.0]) * (h / 6.0)
-        return _RowTransition(np.hstack([half, half @ half]),
-                              np.hstack([sat_half, sat_half @ sat_half]), weights, decay)
-
     # ------------------------------------------------------------------------------ step
+    def _transition(self, h: float) -> _RowTransition:
+        """The exact transition over ``h`` of the gains in use (see :meth:`_Gains.transition`)."""
+        return self.gains.transition(h)
+
     def _integrate(self, h: float) -> bool:
         """Advance E, C, the integrator and M by ``h`` with ``e`` held; return saturation."""
-        tr = self._transition(h)
+        tr = self.gains.transition(h)
         m = self.n_e
         z1, z2, e, u0 = self._z1, self._z2, self._e, self._u0
         rows = self._rows
         rows[:m, 0:2] = z1
         rows[:m, 2] = e
-        rows[m:, 0:2] = self._g_pinv @ z1
-        rows[m:, 2] = self._g_pinv @ e
+        rows[m:, 0:3] = self._g_pinv @ rows[:m, 0:3]
         rows[m:, 3:5] = z2
         rows[m:, 5] = u0
-        y = rows @ tr.both
-        # Monitor vectors phi = [Z_1 b - e; Z_2 b] at 0, h/2 and h (eq. 28).
-        phis = np.empty((3, m + 2))
-        phis[0, :m] = z1[:, 0] - e
-        phis[0, m:] = z2[:, 0]
-        phis[1, :m] = y[:m, 0] - e
-        phis[1, m:] = y[m:, 3]
-        phis[2, :m] = y[:m, 6] - e
-        phis[2, m:] = y[m:, 9]
-        u_new = y[m:, 11]
-        z2_new = y[m:, 9:11]
+        # x(h) of every row and the monitor's phi at 0, h/2 and h, in one product.
+        y = rows @ tr.step
+        # Monitor vectors phi = [Z_1 b - e; Z_2 b] at 0, h/2 and h (eq. 28), one per column.
+        phis = self._phis
+        phis[:m] = y[:m, 6:9]
+        phis[m:] = y[m:, 9:12]
+        u_new = y[m:, 5]
+        z2_new = y[m:, 3:5]
         saturated = False
         vmax = self.config.max_speed
         applied: FloatArray | None = None
@@ -349,15 +416,16 @@ class Supervisor:
             # Redo Z_2 with the rate the robot actually gets (Sec. 6).
             ubar = (applied - u0) / h
             ys = np.column_stack([z2, ubar]) @ tr.sat_both
-            phis[1, m:] = ys[:, 0]
-            phis[2, m:] = ys[:, 3]
+            phis[m:, 1:] = ys[:, 0::3]
             z2_new = ys[:, 3:5]
             u_new = applied
-        self._last_rate = (u_new - u0) / h
-        self._z1 = y[:m, 6:8].copy()
-        self._z2 = np.array(z2_new)
-        self._u0 = np.array(u_new)
-        self.monitor.w = tr.decay * self.monitor.w + (phis.T * tr.weights) @ phis
+        self._rate_from = (u0, h)     # the applied rate (u_new - u0) / h, for snapshots
+        self._z1 = y[:m, 0:2]
+        self._z2 = z2_new
+        self._u0 = u_new
+        w = self.monitor.w
+        w *= tr.decay
+        w += (phis * tr.weights) @ phis.T
         return saturated
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
@@ -409,17 +477,63 @@ class Supervisor:
         if h > 0.0:
             saturated = self._integrate(h)
             self._guard_saturation(t, saturated)
-            w12, w22, tr11 = self.monitor.blocks()
-            event = self.logic.advance(h, w12, w22, tr11)
-            if event is not None and event.switched:
-                self._g_pinv = np.linalg.pinv(self.logic.g_hat)
+            if not self.logic.idle(h):
+                w12, w22, tr11 = self.monitor.blocks()
+                event = self.logic.advance(h, w12, w22, tr11)
+                if event is not None and event.switched:
+                    self._g_pinv = np.linalg.pinv(self.logic.g_hat)
         self._set_error()
+        if h > 0.0 and self.fine is not None:
+            self._schedule(t, h)
         self._t_prev = t
         self._saturated = saturated
         self._status = OK
         return Command(t, self._u0.copy(), OK,
                        switched=bool(event is not None and event.switched),
                        saturated=saturated)
+
+    def _applied_rate(self) -> FloatArray:
+        """The rate of the command over the last step: the ``u`` that drove E (Sec. 6)."""
+        if self._rate_from is None:
+            return np.zeros(2)
+        u_prev, h = self._rate_from
+        return np.asarray((self._u0 - u_prev) / h, dtype=float)
+
+    def _schedule(self, t: float, h: float) -> None:
+        """
+        Gain schedule (beyond the paper): fine gains near the target, the paper's far from it.
+
+        The bandwidth that brings agent 0 quickly from far away (lambda, eqs. 25-27) also lets
+        range noise through once it is there. ``Ĝ^+ e`` estimates agent 0's offset from the
+        target (``e = G x̄_0`` without errors, eq. 13); low-passed over ``fine_filter_time``, it
+        switches to the fine constants (``fine_estimator_margin``, ``fine_convergence_rate``)
+        once it has stayed below ``fine_enter_radius`` for ``fine_hold_time``, and back as soon
+        as it exceeds ``fine_exit_radius`` (a manoeuvre of the formation, a wrong estimate).
+        The estimator error ``R = Z_1 + G Z_2 - Q`` is continuous across a change of ``f``
+        (its equation is ``R' = R A + ...`` whatever ``f``), so a change of gains needs no
+        reset: ``u`` changes, the command ``u_0`` stays continuous.
+        """
+        cfg = self.config
+        ex, ey = (self._g_pinv @ self._e).tolist()
+        if math.isnan(self._offset[0]):
+            self._offset = (ex, ey)
+        else:
+            a = min(1.0, h / cfg.fine_filter_time)
+            ox, oy = self._offset
+            self._offset = (ox + a * (ex - ox), oy + a * (ey - oy))
+        offset = math.hypot(*self._offset)
+        if self.gains is self.coarse:
+            if offset > cfg.fine_enter_radius or self._saturated:
+                self._near_since = math.nan
+            elif math.isnan(self._near_since):
+                self._near_since = t
+            elif t - self._near_since >= cfg.fine_hold_time and self.fine is not None:
+                self._set_gains(self.fine)
+                self.mode_changes += 1
+        elif offset > cfg.fine_exit_radius:
+            self._set_gains(self.coarse)
+            self._near_since = math.nan
+            self.mode_changes += 1
 
     def _guard_saturation(self, t: float, saturated: bool) -> None:
         """
@@ -447,8 +561,13 @@ class Supervisor:
             self._sat_since = math.nan
 
     def _set_error(self) -> None:
-        held = np.array([s.held for s in self.links])
-        self._e = error_vector(held, self.desired)
+        """``e`` of eq. 7 (differenced, Sec. 7) from the held ranges; as error_vector does."""
+        sq = [s.held * s.held - d2 for s, d2 in zip(self.links, self._desired_sq)]
+        if len(sq) == 2:
+            self._e = np.array(sq)
+        else:
+            last = sq[-1]
+            self._e = np.array([v - last for v in sq[:-1]])
 
     # ------------------------------------------------------------------------- reporting
     def snapshot(self, t: float | None = None) -> SupervisorState:
@@ -461,8 +580,9 @@ class Supervisor:
                      for s in self.links)
         return SupervisorState(
             t=float(t), status=self._status, g_hat=g_hat.copy(),
-            velocity=self._u0.copy(), rate=self._last_rate.copy(),
+            velocity=self._u0.copy(), rate=self._applied_rate(),
             e=self._e.copy(), e_hat=e_hat,
             monitor_signal=self.monitor.signal(g_hat), time_since_switch=self.logic.tau,
             switches=self.logic.switches, link_ages=ages,
-            links=tuple(LinkStats(**vars(s)) for s in self.links), saturated=self._saturated)
+            links=tuple(LinkStats(**vars(s)) for s in self.links), saturated=self._saturated,
+            fine_mode=self.fine_mode)

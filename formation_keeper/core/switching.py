@@ -44,6 +44,19 @@ class DwellTimeSwitching:
         self.switches = 0
         self.decisions = 0
 
+    def idle(self, dt: float) -> bool:
+        """
+        Advance ``tau`` by ``dt`` and return True if that tick neither samples nor decides.
+
+        Returns False, with ``tau`` unchanged, when :meth:`advance` must run instead (it needs
+        the monitor blocks, which then are worth extracting).
+        """
+        tau = self.tau + dt
+        if self._pending is None and tau < self.dwell_time - self.computation_time - 1e-12:
+            self.tau = tau
+            return True
+        return False
+
     def advance(self, dt: float, w12: FloatArray, w22: FloatArray,
                 tr11: float) -> SwitchEvent | None:
         """
