@@ -309,16 +309,6 @@ class Supervisor:
         return self.gains.controller
 
     @property
-    def f(self) -> FloatArray:
-        """Estimator gain row ``f`` of the gains in use (``A = A_0 - b f``)."""
-        return self.gains.f
-
-    @property
-    def k(self) -> FloatArray:
-        """Controller gain column ``k`` of the gains in use (eq. 27)."""
-        return self.gains.k
-
-    @property
     def fine_mode(self) -> bool:
         """Whether the fine (station-keeping) gains are in use."""
         return self.gains is self.fine
