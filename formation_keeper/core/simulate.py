@@ -118,53 +118,70 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     dt = 1.0 / supervisor.control_rate
     ticks = int(np.floor(duration / dt + 1e-9)) + 1
     n = scenario.n
-    agent0 = np.empty((ticks, 2))
     nbrs = np.empty((ticks, n, 2))
-    velocity = np.empty((ticks, 2))
     monitor = np.full(ticks, np.nan)
     sup = controller if isinstance(controller, Supervisor) else None
-    n_g = sup.n_e * 2 if sup is not None else 1
-    g_hat = np.full((ticks, n_g), np.nan)
     status: list[str] = []
     switch_times: list[float] = []
-    command = np.zeros(2)
     j = 0
     n_samples = times.shape[0]
     # The neighbours' motion does not depend on the control: their positions at every sample
-    # time are computed at once; only agent 0's position is integrated in the loop.
+    # time are computed at once; only agent 0's position is integrated in the loop, in floats
+    # (a numpy call per tick costs more than the arithmetic). A baseline built from the truth
+    # reads it during the run, so the truth object is then kept up to date at every tick.
     sample_xy = (truth.x_init[links] + truth.displacements(times)).tolist()
     times_l = times.tolist()
     links_l = links.tolist()
     offsets_l = offsets.tolist()
-    rot = truth.rot
+    r00, r01, r10, r11 = truth.rot.ravel().tolist()
+    x0x, x0y = truth.x0.tolist()
+    t_hold = truth.t
+    c0 = c1 = 0.0
+    keep_truth = controller_factory is not None
+    xs: list[float] = []
+    ys: list[float] = []
+    cmds: list[list[float]] = []
+    g_hats: list[FloatArray] = []
     add_range = controller.add_range
     update = controller.update
     hypot = math.hypot
     for tick in range(ticks):
         t = tick * dt
+        # World velocity of agent 0 over the hold interval (its command frame is rotated).
+        vx = r00 * c0 + r01 * c1
+        vy = r10 * c0 + r11 * c1
         # Offer every sample up to t, each measured where the agents were at its time.
-        if j < n_samples and times_l[j] <= t:
-            vx, vy = (rot @ command).tolist()
-            x0x, x0y = truth.x0.tolist()
-            t_hold = truth.t
-            while j < n_samples and times_l[j] <= t:
-                off = offsets_l[j]
-                if off == off:  # not a dropout (NaN)
-                    ts = times_l[j]
-                    xi, yi = sample_xy[j]
-                    add_range(links_l[j], ts, hypot(xi - x0x - vx * (ts - t_hold),
-                                                    yi - x0y - vy * (ts - t_hold)) + off)
-                j += 1
-        truth.advance(t, command)
+        while j < n_samples and times_l[j] <= t:
+            off = offsets_l[j]
+            if off == off:  # not a dropout (NaN)
+                ts = times_l[j]
+                xi, yi = sample_xy[j]
+                add_range(links_l[j], ts, hypot(xi - x0x - vx * (ts - t_hold),
+                                                yi - x0y - vy * (ts - t_hold)) + off)
+            j += 1
+        x0x += vx * (t - t_hold)
+        x0y += vy * (t - t_hold)
+        t_hold = t
+        if keep_truth:
+            truth.x0 = np.array([x0x, x0y])
+            truth.t = t
         cmd = update(t)
-        command = cmd.velocity
-        agent0[tick] = truth.x0
-        velocity[tick] = command
+        velocity_now = cmd.velocity.tolist()
+        c0, c1 = velocity_now
+        xs.append(x0x)
+        ys.append(x0y)
+        cmds.append(velocity_now)
         status.append(cmd.status)
         if cmd.switched:
             switch_times.append(t)
         if sup is not None:
-            g_hat[tick] = sup.g_hat.ravel()
+            g_hats.append(sup.g_hat)   # replaced, never mutated, on a switch
+    truth.x0 = np.array([x0x, x0y])
+    truth.t = t_hold
+    agent0 = np.column_stack([xs, ys])
+    velocity = np.array(cmds, dtype=float).reshape(ticks, 2)
+    g_hat = (np.array([g.ravel() for g in g_hats]) if sup is not None
+             else np.full((ticks, 1), np.nan))
     tgrid_all = np.arange(ticks, dtype=float) * dt
     nbrs[:] = truth.x_init[None, :, :] + truth.displacements(tgrid_all)[:, None, :]
     rel = nbrs - agent0[:, None, :]
