@@ -63,6 +63,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     sup = Supervisor(sf.supervisor)
     bound = sup.dwell_time_bound() if args.dwell_bound else None
+    fine_bound = sup.dwell_time_bound(fine=True) if args.dwell_bound else None
     started = time.perf_counter()
     result = simulate(scenario, sf.supervisor, args.duration, threshold=args.threshold,
                       controller=sup)
@@ -72,6 +73,8 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     metrics['dwell_time_s'] = sf.supervisor.dwell_time
     if bound is not None:
         metrics['dwell_time_bound_s'] = bound
+    if fine_bound is not None and not math.isnan(fine_bound):
+        metrics['dwell_time_bound_fine_s'] = fine_bound
     metrics['real_time_factor'] = args.duration / max(elapsed, 1e-9)
     (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
     series = out / ('timeseries.npz' if args.format == 'npz' else 'timeseries.csv')

@@ -322,8 +322,12 @@ class Supervisor:
         gains = self.fine if fine else self.coarse
         if gains is None:
             return math.nan
+        # The transients scale with 1 / lambda: so do the scan's horizon and step (120 s and
+        # 0.05 s for lambda = 0.6).
+        horizon = max(120.0, 72.0 / gains.margin)
+        step = max(0.05, 0.03 / gains.margin)
         return dwell_time_bound(self.pset, gains.estimator.a, B, gains.f, gains.k,
-                                np.array([0.0, 1.0]), gains.rate)
+                                np.array([0.0, 1.0]), gains.rate, horizon=horizon, step=step)
 
     def _set_gains(self, gains: _Gains) -> None:
         self.gains = gains

@@ -108,7 +108,8 @@ def _dwell_bound_worker(config: SupervisorConfig, conn: Connection) -> None:
     except OSError:
         pass
     try:
-        conn.send(('ok', Supervisor(config).dwell_time_bound()))
+        sup = Supervisor(config)
+        conn.send(('ok', (sup.dwell_time_bound(), sup.dwell_time_bound(fine=True))))
     except Exception as exc:  # noqa: BLE001 - reported to the parent, never fatal
         conn.send(('error', str(exc)))
     conn.close()
@@ -214,9 +215,12 @@ class SupervisorNode(Node):
         if kind != 'ok':
             self.get_logger().warning(f'dwell-time bound not computed: {value}')
             return
-        bound = float(value)
+        bound, fine = (float(v) for v in value)
         self._dwell_bound = bound
         tau = self.config.dwell_time
+        if not math.isnan(fine):
+            self.get_logger().info(f'fine mode: dwell-time bound {fine:.3g} s for its constants '
+                                   f'(dwell_time {tau:g} s; the bound is conservative)')
         if not math.isfinite(bound):
             self.get_logger().warning(
                 f'no finite dwell-time bound for this parameter set (dwell_time {tau:g} s): '
