@@ -21,6 +21,7 @@ from __future__ import annotations
 from collections import OrderedDict
 from dataclasses import dataclass
 import math
+from typing import NamedTuple
 
 import numpy as np
 from numpy.typing import NDArray
@@ -70,9 +71,8 @@ STALE = 'stale'          # a link is older than stale_timeout: zero command, int
 TIME_RESET = 'time_reset'  # time went backwards: state reset
 
 
-@dataclass(frozen=True)
-class Command:
-    """The output of one control tick."""
+class Command(NamedTuple):
+    """The output of one control tick (a named tuple: built at every tick, it must be cheap)."""
 
     t: float
     velocity: FloatArray
