@@ -3,8 +3,8 @@ Randomised trials around a scenario: every controller on the same draws, a table
 
 ``formation-keeper sweep CONFIG --trials N`` draws ``N`` scenarios around the one in ``CONFIG``
 (a parameters file with ``neighbor_sim`` and ``supervisor`` sections) and runs each controller
-(``supervisor``, ``oracle``, ``extremum_seeking``; :mod:`formation_keeper.baselines`) on every
-one of them. What is varied (``--vary``, default all):
+(``supervisor``, ``oracle``, ``extremum_seeking``, ``ekf``; :mod:`formation_keeper.baselines`)
+on every one of them. What is varied (``--vary``, default all):
 
 ==========  ===================================================================================
 heading     agent 0's heading (unknown to the supervisor), uniform on the full circle
@@ -67,7 +67,7 @@ FloatArray = NDArray[np.float64]
 #: What ``--vary`` may name, in the order the values are drawn.
 VARY_KEYS = ('heading', 'noise', 'start', 'formation', 'rate')
 #: Controllers a sweep may run (factories in :data:`formation_keeper.baselines.CONTROLLERS`).
-CONTROLLER_NAMES = ('supervisor', 'oracle', 'extremum_seeking')
+CONTROLLER_NAMES = ('supervisor', 'oracle', 'extremum_seeking', 'ekf')
 #: Simulated seconds per run.
 DEFAULT_DURATION = 120.0
 #: Largest steady RMS range error of a successful run, m.

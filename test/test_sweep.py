@@ -15,7 +15,7 @@ CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
 
 def test_small_sweep_through_the_cli_writes_table_summary_and_plots(tmp_path: Path,
                                                                       capsys) -> None:  # noqa: ANN001
-    """6 trials x 3 controllers on 2 processes, as ``formation-keeper sweep`` runs them."""
+    """6 trials x every controller on 2 processes, as ``formation-keeper sweep`` runs them."""
     out = tmp_path / 'sweep'
     code = sweep.main([str(CONFIG), '--trials', '6', '--jobs', '2', '--duration', '30',
                        '--out', str(out), '--seed', '3', '--no-progress'])
@@ -25,7 +25,7 @@ def test_small_sweep_through_the_cli_writes_table_summary_and_plots(tmp_path: Pa
         assert (out / name).stat().st_size > 0, name
     table = sweep.SweepTable.read_csv(out / 'sweep.csv', {'controllers': list(
         sweep.CONTROLLER_NAMES), 'vary': list(sweep.VARY_KEYS)})
-    assert len(table.rows) == 18
+    assert len(table.rows) == 6 * len(sweep.CONTROLLER_NAMES) == 24
     assert sorted({r['trial'] for r in table.rows}) == list(range(6))
     assert table.controllers() == list(sweep.CONTROLLER_NAMES)
     for row in table.rows:
@@ -43,7 +43,7 @@ def test_small_sweep_through_the_cli_writes_table_summary_and_plots(tmp_path: Pa
     assert 'Sweep of' in capsys.readouterr().out
     pytest.importorskip('pyarrow')
     import pyarrow.parquet as pq
-    assert pq.read_table(out / 'sweep.parquet').num_rows == 18
+    assert pq.read_table(out / 'sweep.parquet').num_rows == 24
 
 
 def test_trials_are_reproducible_and_independent_of_what_else_varies() -> None:

@@ -3,7 +3,8 @@ A bank of extended Kalman filters with certainty-equivalence control: the model-
 
 Knows what the supervisor knows and nothing of the truth: the ranges, the desired distances
 ``d_i``, the nominal shape ``s_i`` (formation frame), the heading prior (``nominal_heading``,
-``heading_uncertainty``), ``max_speed``, the range validity limits -- and its own commands.
+``heading_uncertainty``), ``target_side``, ``max_speed``, the range validity limits -- and its
+own commands. It is built from the :class:`SupervisorConfig` alone.
 
 **Model** (formation frame; exact for the paper's constant formation velocity). The state of
 one filter is ``x = [q, theta, w]``: agent 0's position ``q`` relative to the formation's
@@ -15,40 +16,58 @@ the formation velocity ``w``:
     \dot q = R(\theta) u_0 - w, \qquad \dot\theta = 0, \qquad \dot w = 0, \qquad
     y_i = \lVert s_i - q \rVert + \nu_i,
 
-with white process noise of densities :attr:`EkfTuning.position_noise`, ``heading_noise``
-and ``velocity_noise`` (the last lets it follow a manoeuvre). The command ``u_0`` is held
-between control ticks, as the simulator and a real base do, so the prediction over a gap
-``dt`` is exact in ``q`` for a given ``theta``: ``q += dt (R(theta) u_0 - w)``; only the
-covariance is linearised (``F = I + dt dF``). Every range sample is processed as it arrives:
-predict to its time with the held command, then one scalar update with
-``h = (q - s_i)^T / ||q - s_i||`` (Joseph-free form ``P -= P h^T h P / S``, symmetrised).
+with small white process noise (:attr:`EkfTuning.position_noise`, ``heading_noise``,
+``velocity_noise``). The command ``u_0`` is held between control ticks, as the simulator and a
+real base do, so the prediction over a gap ``dt`` is exact in ``q`` for a given ``theta``:
+``q += dt (R(theta) u_0 - w)``; only the covariance is linearised (``F = I + dt dF``). Every
+range sample is used when it arrives: predict to its time with the held command, then one
+scalar update with ``h = (q - s_i)^T / ||q - s_i||`` (``P -= P h^T h P / S``, symmetrised at
+every tick).
 
-**Measurement noise**: a fixed ``sigma = 0.1`` m (:attr:`EkfTuning.range_sigma`, the top of
-the 0-10 cm the sweep draws). Over-stating ``sigma`` only lowers the gain, and the model is exact,
-so that costs little; under-stating it passes noise. Estimating it online from the innovations
-was tried and not kept (see the tuning notes below).
+**Measurement noise**: a fixed ``sigma`` = 0.1 m (:attr:`EkfTuning.range_sigma`, the top of the
+0-10 cm the sweep draws). With the model exact and the process noise small the filter is nearly
+a recursive least-squares fit, so over-stating ``sigma`` costs little (without noise: 0.02 mm
+steady RMS; under-stating it would pass noise). An online estimate is
+available (``noise_time > 0``: a running median of the innovations of the filter in control,
+``sigma^2 = (median / 0.6745)^2 - h P h^T``, multiplicative steps of ``dt / noise_time``) and
+is not the default: it finds the noise (4.7 cm for 5 cm) and makes the noise-free tail fast,
+but on the 100-trial sweep (below, gain 1/s) it moved the median convergence time from 10.9 to
+12.0 s and the p95 steady RMS from 0.72 to 1.01 cm, with 12 trials slower by 12-44 s: a
+``sigma`` below 0.1 m while the filters are still badly linearised makes them over-confident,
+and the biased fit then inflates the estimate and slows its own correction. (A mean-square
+estimate instead of the median let 20 % NLOS outliers inflate ``sigma`` and the gate with it;
+that run never converged.)
 
-**The bank** handles what one EKF cannot: a heading unknown on the whole circle (a filter
-started 180 degrees off linearises ``R(theta) u_0`` the wrong way and diverges) and, for
-``n = 2``, the mirror ambiguity of the position. Once every link has delivered a valid range,
+**The bank** handles what one EKF cannot: a heading unknown on the whole circle and, for
+``n = 2``, the mirror ambiguity of the position. Measured on ``config/default.yaml``: one filter
+with the bank's heading variance started 0.5-3.1 rad off the true heading converged after
+13-66 s (6 s when started right); one filter whose variance covers the circle (``sigma = pi``)
+converged in 6 s from most headings but took 8.5-35 s from those 1.2-2.5 rad off its start; the
+bank takes 5.7-6.2 s from all 24 headings tried. Once every link has delivered a valid range,
 ``q`` is trilaterated from the latest ranges (agent 0 has not moved: its command is zero until
-then); ``n >= 3`` non-co-linear neighbours fix ``q`` uniquely, ``n = 2`` gives two mirror
-points and both are kept. Each position is combined with ``K`` headings spaced at most
-:attr:`EkfTuning.heading_spacing` apart over the prior interval (the full circle by default:
-12 headings, 30 degrees apart; a partial interval gets centred cells like the supervisor's
-heading cover), ``w = 0`` and a diagonal covariance (``position_sigma``, half the heading
-spacing, ``velocity_sigma``). All filters see the same samples; each accumulates its measurement
+then); ``n >= 3`` non-co-linear neighbours fix ``q``, so no mirror hypothesis is needed; ``n =
+2`` gives two mirror points and both are kept. Each position is combined with the headings of
+the prior, at most :attr:`EkfTuning.heading_spacing` apart (the full circle -- a half-width
+within :data:`FULL_CIRCLE_TOLERANCE` of pi, like the file's 3.14159 -- gives 12 headings 30
+degrees apart from ``nominal_heading``; a partial interval gets centred cells, like the
+supervisor's heading cover), ``w = 0`` and a diagonal covariance (``position_sigma``, half the
+heading spacing, ``velocity_sigma``). All filters see the same samples; each accumulates its
 log-likelihood ``-(nu^2 / S + log S) / 2``. Filters more than :attr:`EkfTuning.prune` below the
-best are dropped (the bank shrinks to one or two within a few seconds, which also keeps the cost
-down). The filter in control changes only when another beats it by
-:attr:`EkfTuning.switch_margin` (hysteresis against chattering between twins).
+best are dropped (a few near-identical ones stay: 1-6 at the end of the runs measured); control
+passes to another filter only when it leads by :attr:`EkfTuning.switch_margin` (hysteresis
+between twins). Every filter's ``|w|`` is kept within ``max_speed`` (a formation faster than
+agent 0 cannot be followed): without it, an ``n = 2`` run locked onto a hypothesis of a
+formation fleeing at 3.9 m/s, chased at full speed (a steady RMS range error of 248 m).
 
-**Robustness**: a sample whose innovation exceeds ``gate * sqrt(S)`` plus
-:attr:`EkfTuning.gate_floor` (in m) is not used to update a filter and costs it the
+**Robustness**: a sample whose innovation exceeds ``gate sqrt(S) + gate_floor`` (5 sigma +
+0.3 m, the supervisor's gate defaults) does not update a filter and costs it the
 log-likelihood of the gate's edge (so a wrong filter cannot hide behind its gate); after
-:attr:`EkfTuning.gate_reset` consecutive rejections on one link the bank restarts from the
-latest ranges (a lasting jump is the truth). Non-finite ranges and ranges outside
-``[min_range, max_range]`` are rejected as ``'invalid'``; a time going backwards restarts it.
+:attr:`EkfTuning.gate_reset` consecutive rejections on one link by the filter in control the
+bank restarts from the latest ranges (a lasting jump is the truth, e.g. a manoeuvre of the
+formation), keeping its heading estimate (the grid is turned to contain it and that filter
+starts in control) and the held command. Non-finite ranges and ranges outside ``[min_range,
+max_range]`` are rejected as ``'invalid'``; time going backwards by more than 1 s restarts it
+(``'time_reset'``).
 
 **Control** (certainty equivalence with the filter in control): the target ``q*`` is the
 supervisor's nominal target (the least-squares point of the desired distances to the nominal
@@ -57,16 +76,24 @@ shape; the ``target_side`` intersection for ``n = 2``) and
 .. math::
 
     u_0 = R(\hat\theta)^T \operatorname{sat}_{v_{max}}\big(\hat w + k (q^* - \hat q)\big),
-    \qquad k = 1/s,
+    \qquad k = 2/s,
 
-zero until the bank exists. The gain is the brief's 1/s: with a held command the discrete
-loop contracts by ``1 - k h`` per tick (``k h <= 0.1`` at 10 Hz), and a faster loop mostly
-passes estimation noise into the motion (see below).
+zero (``'waiting'``) until the bank exists. ``k`` is the oracle's gain, so the two differ only
+by the estimation; with the command held the discrete loop contracts by ``1 - k h`` per tick
+(``k h <= 0.2`` at the slowest rate swept, 10 Hz). ``k = 1/s`` had the same success and steady
+RMS on the sweep and a median convergence time of 10.9 s instead of 9.2 s.
 
-Tuning (:data:`DEFAULT_TUNING`), measured on ``config/default.yaml`` and the sweep's trials
-(docs/benchmarks.md, once added, has the figures; the report of the change has the commands):
-see :data:`TUNING_NOTES`. Deterministic (no random numbers); the per-sample cost is a few
-batched 5x5 numpy operations over the live filters.
+**Measured** (:data:`DEFAULT_TUNING`). ``config/default.yaml`` (5 cm noise, 50 Hz, 8 m start),
+seeds 1-3 and six headings: converged after 5.8-6.2 s with a steady RMS of 0.29-0.40 cm (the
+supervisor: 12.1-31.0 s, 0.39-0.77 cm); noise-free 6.1 s. The 100-trial sweep of ``sweep.py``
+(all five dimensions varied, seed 0): 100 % success, median convergence 9.2 s (p95 18.1 s;
+the oracle 8.7 s, median per-trial ratio 1.04), median steady RMS 0.30 cm (p95 0.72 cm); the
+supervisor on the same trials 99 %, 18.9 s, 0.49 cm. Beyond the sweep: 5 % NLOS outliers of
+0.5-3 m: 6.3 s, 0.85 cm; 20 %: 23.5 s, 3.7 cm (the supervisor does not converge); ``n = 2``
+(2 cm noise): 3.5-8.2 s, 0.13 cm; a formation manoeuvre at 40 s: inside 5 cm again 3.8 s later.
+Cost: a few batched 5x5 numpy operations per sample over the live filters (about 40 us), 1.3-1.8
+s of wall time per 120 s run at 50 Hz and 2.9-3.4 s at 100 Hz on the loaded 2-core development
+machine (the supervisor: 0.3-0.5 s and 0.7 s). Deterministic (no random numbers).
 """
 
 from __future__ import annotations
@@ -86,8 +113,14 @@ FloatArray = NDArray[np.float64]
 #: Dimension of one filter's state ``[qx, qy, theta, wx, wy]``.
 STATE_DIM = 5
 
-#: What was tried while tuning (see the module docstring); filled in from the measurements.
-TUNING_NOTES = ''
+#: A heading half-width this close to pi, rad, is the full circle (the file's 3.14159 is).
+FULL_CIRCLE_TOLERANCE = 1e-4
+
+#: Median of ``|z|`` for a standard normal ``z`` (the median absolute deviation's scale).
+MAD_GAUSS = 0.6745
+
+#: Largest multiplicative step of the running median of the innovations, per sample.
+MAX_MEDIAN_STEP = 0.05
 
 
 @dataclass(frozen=True)
@@ -98,7 +131,7 @@ class EkfTuning:
     Attributes
     ----------
     gain : proportional gain ``k`` of the certainty-equivalence law, 1/s.
-    range_sigma : standard deviation of the range noise the filters assume, m.
+    range_sigma : standard deviation of the range noise the filters assume at the start, m.
     heading_spacing : largest spacing of the heading hypotheses, rad.
     position_sigma : initial standard deviation of each coordinate of ``q``, m.
     velocity_sigma : initial standard deviation of each coordinate of ``w``, m/s.
@@ -110,10 +143,13 @@ class EkfTuning:
     gate : innovation gate in standard deviations ``sqrt(S)`` (0 = no gate).
     gate_floor : added to the gate, m.
     gate_reset : consecutive gated samples on one link that restart the bank.
+    noise_time : time constant of the online estimate of the range noise, s (0, the default:
+        keep ``range_sigma``; see the module docstring).
+    min_sigma, max_sigma : bounds of the estimated range-noise standard deviation, m.
 
     """
 
-    gain: float = 1.0
+    gain: float = 2.0
     range_sigma: float = 0.1
     heading_spacing: float = math.radians(30.0)
     position_sigma: float = 0.5
@@ -126,6 +162,9 @@ class EkfTuning:
     gate: float = 5.0
     gate_floor: float = 0.3
     gate_reset: int = 10
+    noise_time: float = 0.0
+    min_sigma: float = 0.005
+    max_sigma: float = 0.5
 
 
 #: The tuning chosen by measurement (see the module docstring).
@@ -160,17 +199,18 @@ class EkfController:
         self.headings, spacing = _heading_grid(config.nominal_heading,
                                                config.heading_uncertainty,
                                                tuning.heading_spacing)
+        self.full_circle = config.heading_uncertainty >= math.pi - FULL_CIRCLE_TOLERANCE
         self.heading_sigma = 0.5 * spacing
-        self.variance = tuning.range_sigma ** 2
-        self.q_diag = np.array([tuning.position_noise, tuning.position_noise,
-                                tuning.heading_noise, tuning.velocity_noise,
-                                tuning.velocity_noise])
+        self._q = np.diag([tuning.position_noise, tuning.position_noise,
+                           tuning.heading_noise, tuning.velocity_noise,
+                           tuning.velocity_noise])
+        self._f = np.zeros((0, STATE_DIM, STATE_DIM))   # F of the prediction, reused
         self.resets = 0
         self._reset()
 
     # ------------------------------------------------------------------ state
     def _reset(self) -> None:
-        """Forget the bank (not the latest ranges' validity counters)."""
+        """Forget the bank, the held ranges and command and the noise estimate."""
         self.held = np.full(self.n, math.nan)
         self.x = np.zeros((0, STATE_DIM))
         self.p = np.zeros((0, STATE_DIM, STATE_DIM))
@@ -178,12 +218,20 @@ class EkfController:
         self.best = -1
         self.t = -math.inf           # time of the filters' state
         self.command = np.zeros(2)   # held command, agent 0's frame
+        self.variance = self.tuning.range_sigma ** 2   # the range-noise variance assumed
+        self._median = MAD_GAUSS * self.tuning.range_sigma  # running median of |innovation|
+        self._sample_time = -math.inf
         self._gated = np.zeros(self.n, dtype=int)
 
     @property
     def started(self) -> bool:
         """Whether the bank exists (every link has delivered a valid range)."""
         return self.x.shape[0] > 0
+
+    @property
+    def range_noise(self) -> float:
+        """The range-noise standard deviation the filters assume now, m."""
+        return math.sqrt(self.variance)
 
     @property
     def size(self) -> int:
@@ -198,15 +246,28 @@ class EkfController:
         out[2] = math.remainder(float(out[2]), 2.0 * math.pi)
         return out
 
-    def _start(self, t: float) -> None:
-        """Build the bank from the latest range of every link."""
+    def _start(self, t: float, prefer: float | None = None) -> None:
+        """
+        Build the bank from the latest range of every link.
+
+        ``prefer``: a heading to start in control with (a restart keeps its heading estimate;
+        on the full circle the grid is turned to contain it).
+        """
         tun = self.tuning
         positions = _trilaterate(self.shape, self.held)
-        m = len(positions) * len(self.headings)
+        headings = list(self.headings)
+        first = 0
+        if prefer is not None:
+            if self.full_circle:
+                headings = [prefer + (h - headings[0]) for h in headings]
+            else:
+                first = int(np.argmin([abs(math.remainder(h - prefer, 2.0 * math.pi))
+                                       for h in headings]))
+        m = len(positions) * len(headings)
         x = np.zeros((m, STATE_DIM))
         k = 0
         for q in positions:
-            for theta in self.headings:
+            for theta in headings:
                 x[k, :2] = q
                 x[k, 2] = theta
                 k += 1
@@ -216,9 +277,10 @@ class EkfController:
         self.x = x
         self.p = np.repeat(p0[None, :, :], m, axis=0)
         self.loglik = np.zeros(m)
-        self.best = 0
+        self.best = first
         self.t = t
         self._gated[:] = 0
+        self._sample_time = t
 
     # ------------------------------------------------------------------ filter
     def _predict(self, t: float) -> None:
@@ -229,55 +291,74 @@ class EkfController:
         x, p = self.x, self.p
         ux, uy = float(self.command[0]), float(self.command[1])
         c, s = np.cos(x[:, 2]), np.sin(x[:, 2])
-        # q' = R(theta) u - w; d/dtheta of R(theta) u.
+        # q' = R(theta) u - w; F = I + dt [d(R(theta) u)/dtheta in column 2, -I in 3-4].
         x[:, 0] += dt * (c * ux - s * uy - x[:, 3])
         x[:, 1] += dt * (s * ux + c * uy - x[:, 4])
-        if ux != 0.0 or uy != 0.0:
-            ax = dt * (-s * ux - c * uy)
-            ay = dt * (c * ux - s * uy)
-        else:
-            ax = ay = np.zeros(x.shape[0])
-        # P <- F P F^T with F = I + [dq/dtheta in column 2, -dt I in columns 3-4 of rows 0-1]:
-        # rows 0 and 1 of F P are P_q + a P_theta - dt P_w.
-        fp = p.copy()
-        fp[:, 0, :] += ax[:, None] * p[:, 2, :] - dt * p[:, 3, :]
-        fp[:, 1, :] += ay[:, None] * p[:, 2, :] - dt * p[:, 4, :]
-        out = fp.copy()
-        out[:, :, 0] += ax[:, None] * fp[:, :, 2] - dt * fp[:, :, 3]
-        out[:, :, 1] += ay[:, None] * fp[:, :, 2] - dt * fp[:, :, 4]
-        diag = np.arange(STATE_DIM)
-        out[:, diag, diag] += dt * self.q_diag
-        self.p = out
+        f = self._f
+        if f.shape[0] != x.shape[0]:
+            f = self._f = np.repeat(np.eye(STATE_DIM)[None, :, :], x.shape[0], axis=0)
+        f[:, 0, 2] = dt * (-s * ux - c * uy)
+        f[:, 1, 2] = dt * (c * ux - s * uy)
+        f[:, 0, 3] = f[:, 1, 4] = -dt
+        p = f @ p @ f.transpose(0, 2, 1)
+        p += dt * self._q
+        self.p = p
         self.t = t
 
     def _update(self, link: int, y: float) -> bool:
         """One scalar range update of every filter; ``False`` if the best filter gated it."""
         tun = self.tuning
         x, p = self.x, self.p
-        dq = x[:, :2] - self.shape[link][None, :]
+        dq = x[:, :2] - self.shape[link]
         r = np.maximum(np.hypot(dq[:, 0], dq[:, 1]), 1e-6)
         h = dq / r[:, None]
         nu = y - r
-        ph = p[:, :, 0] * h[:, 0, None] + p[:, :, 1] * h[:, 1, None]    # P h^T, (m, 5)
+        ph = (p[:, :, :2] @ h[:, :, None])[:, :, 0]                     # P h^T, (m, 5)
         s = ph[:, 0] * h[:, 0] + ph[:, 1] * h[:, 1] + self.variance
+        gain = ph / s[:, None]
         if tun.gate > 0.0:
             width = tun.gate * np.sqrt(s) + tun.gate_floor
             use = np.abs(nu) <= width
         else:
-            width = np.full_like(s, math.inf)
             use = np.ones(s.shape[0], dtype=bool)
-        nu_used = np.where(use, nu, 0.0)
-        nu_lik = np.where(use, nu, width)
+        if use.all():
+            nu_lik = nu
+        else:
+            # A gated sample leaves the filter alone and costs it the likelihood of the edge.
+            nu_lik = np.where(use, nu, width)
+            nu = np.where(use, nu, 0.0)
+            gain[~use] = 0.0
         self.loglik -= 0.5 * (nu_lik * nu_lik / s + np.log(s))
-        gain = np.where(use[:, None], ph / s[:, None], 0.0)
-        x += gain * nu_used[:, None]
-        p -= gain[:, :, None] * ph[:, None, :]
-        self.p = 0.5 * (p + p.transpose(0, 2, 1))
+        b = self.best
+        if tun.noise_time > 0.0:
+            # Robust online estimate of the range noise: a running median of |nu| of the
+            # filter in control (stochastic approximation, multiplicative steps of dt / tau),
+            # S = (median / 0.6745)^2 for Gaussian noise, sigma^2 = S - h P h^T. Gated samples
+            # count as large ones: outliers cannot inflate the estimate past the median.
+            step = min(MAX_MEDIAN_STEP, max(self.t - self._sample_time, 0.0) / tun.noise_time)
+            if abs(float(nu_lik[b])) > self._median:
+                self._median *= 1.0 + step
+            else:
+                self._median /= 1.0 + step
+            var = (self._median / MAD_GAUSS) ** 2 - float(s[b] - self.variance)
+            self.variance = min(max(var, tun.min_sigma ** 2), tun.max_sigma ** 2)
+        self._sample_time = self.t
+        x += gain * nu[:, None]
+        p -= gain[:, :, None] * ph[:, None, :]    # P - P h^T h P / S (symmetrised per tick)
         return bool(use[self.best])
 
     def _select(self) -> None:
-        """Prune unlikely filters and hand control over (with hysteresis)."""
+        """Bound ``w``, prune unlikely filters and hand control over (with hysteresis)."""
         tun = self.tuning
+        if self.max_speed > 0.0:
+            # A formation faster than agent 0 cannot be followed: no filter may believe in one
+            # (without this, n = 2 can lock onto a mirror that flees faster than max_speed).
+            w = self.x[:, 3:]
+            speed = np.hypot(w[:, 0], w[:, 1])
+            fast = speed > self.max_speed
+            if np.any(fast):
+                w[fast] *= (self.max_speed / speed[fast])[:, None]
+        self.p = 0.5 * (self.p + self.p.transpose(0, 2, 1))
         ll = self.loglik
         top = int(np.argmax(ll))
         if ll[top] > ll[self.best] + tun.switch_margin:
@@ -315,12 +396,11 @@ class EkfController:
             self._gated[link] += 1
             status = 'gated'
             if self._gated[link] >= self.tuning.gate_reset:
+                # A lasting jump is the truth (or the bank has lost it): restart from the
+                # latest ranges, keeping the heading estimate, the noise estimate and the
+                # held command.
                 self.resets += 1
-                held = self.held.copy()
-                self._reset()
-                self.held = held
-                self._start(t)
-        self._select()
+                self._start(t, prefer=float(self.x[self.best, 2]))
         return status
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
@@ -335,8 +415,9 @@ class EkfController:
             return Command(t, np.zeros(2), TIME_RESET)
         if not self.started:
             self.command = np.zeros(2)
-            return Command(t, self.command, WAITING)
+            return Command(t, np.zeros(2), WAITING)
         self._predict(t)
+        self._select()
         q = self.x[self.best, :2]
         theta = float(self.x[self.best, 2])
         w = self.x[self.best, 3:]
@@ -354,7 +435,7 @@ class EkfController:
 def _heading_grid(nominal: float, half_width: float, spacing: float
                   ) -> tuple[list[float], float]:
     """Heading hypotheses over ``nominal +- half_width`` at most ``spacing`` apart."""
-    if half_width >= math.pi - 1e-9:
+    if half_width >= math.pi - FULL_CIRCLE_TOLERANCE:
         k = max(1, math.ceil(2.0 * math.pi / spacing - 1e-9))
         delta = 2.0 * math.pi / k
         return [nominal + i * delta for i in range(k)], delta
