@@ -14,6 +14,12 @@ The monitor, quadratic in the state, is integrated with Simpson's rule on that e
 the command is the integrator state ``u_0`` (eq. 11), saturated to ``max_speed``. When the
 saturation binds, the step is redone with the rate actually applied driving the estimator, so the
 estimator is never fed a command the robot did not get.
+
+Beyond the paper, a gain schedule (the *fine mode*, :meth:`Supervisor._schedule`) swaps the
+design constants for slower ones once agent 0 is near its target, where the paper's bandwidth
+mostly passes range noise; each set of constants has its own cached transitions
+(:class:`_Gains`), and one product per tick gives the new row state and the monitor's ``phi``
+at the three Simpson nodes.
 """
 
 from __future__ import annotations
