@@ -63,3 +63,52 @@ def private_context(domain: int) -> Iterator[Any]:
         yield ctx
     finally:
         rclpy.try_shutdown(context=ctx)
+
+
+class SimClockFeeder:
+    """
+    Drives a node on sim time from the test: ``/clock`` and one range topic per neighbour.
+
+    Creates a feeder node (``name``, in ``namespace``) and one executor spinning both it and
+    ``node``; the test adds its own subscriptions to :attr:`node`. :meth:`run` publishes
+    ``/clock`` at 100 Hz (optional) and every range at 50 Hz, spinning between steps.
+    """
+
+    def __init__(self, context: Any, node: Any, name: str, names: Any, ranges: Any,
+                 namespace: str | None = None) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from rclpy.node import Node
+        from rclpy.qos import qos_profile_sensor_data
+        from rosgraph_msgs.msg import Clock
+        from sensor_msgs.msg import Range
+        self.target = node
+        self.node = Node(name, namespace=namespace, context=context,
+                         start_parameter_services=False)
+        self.executor = SingleThreadedExecutor(context=context)
+        self.executor.add_node(node)
+        self.executor.add_node(self.node)
+        self.clock = self.node.create_publisher(Clock, '/clock', 10)
+        self.pubs = [self.node.create_publisher(Range, f'range/{n}', qos_profile_sensor_data)
+                     for n in names]
+        self.ranges = [float(r) for r in ranges]
+
+    def run(self, t0: float, seconds: float, with_clock: bool = True) -> None:
+        """Publish from sim time ``t0`` for ``seconds`` (of wall time, 10 ms steps)."""
+        from formation_keeper.nodes import conversions as conv
+        for k in range(int(seconds * 100)):
+            t = t0 + 0.01 * k
+            if with_clock:
+                self.clock.publish(conv.clock_message(t))
+            if k % 2 == 0:
+                for pub, y in zip(self.pubs, self.ranges):
+                    pub.publish(conv.range_message(y, t, 'base_link', 0.05, 200.0, 0.0))
+            # Always the same timeout: rclpy restarts its ready-list when it changes, and
+            # then the first ready subscription starves the others.
+            for _ in range(4):
+                self.executor.spin_once(timeout_sec=0.002)
+
+    def close(self) -> None:
+        """Shut the executor down and destroy both nodes."""
+        self.executor.shutdown(timeout_sec=1.0)
+        self.node.destroy_node()
+        self.target.destroy_node()

@@ -37,10 +37,7 @@ from geometry_msgs.msg import PoseStamped, Twist  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from ros_util import private_context, Spinner  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
-from sensor_msgs.msg import Range  # noqa: E402
+from ros_util import private_context, SimClockFeeder, Spinner  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file, ScenarioFile  # noqa: E402
@@ -701,34 +698,17 @@ def test_sim_time_jumps_back_and_stops(context: Context) -> None:
     steady-clock watchdog commands zero after stale_timeout and reports STALE.
     """
     node = _sim_time_supervisor(context)
-    feeder = Node('reliability_clock', namespace='/simtime', context=context,
-                  start_parameter_services=False)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(feeder)
-    clock = feeder.create_publisher(Clock, '/clock', 10)
-    pubs = [feeder.create_publisher(Range, f'range/{n}', qos_profile_sensor_data)
-            for n in NAMES]
     ranges = np.linalg.norm(np.array([[10.0, 5.0], [13.5103, 6.9177], [10.0944, 8.9989]])
                             - np.array([5.0713, 1.8395]), axis=1)
+    rig = SimClockFeeder(context, node, 'reliability_clock', NAMES, ranges,
+                         namespace='/simtime')
+    feeder, run = rig.node, rig.run
     commands: list[tuple[float, np.ndarray]] = []
     statuses: list[DiagnosticStatus] = []
     feeder.create_subscription(Twist, 'cmd_vel', lambda m: commands.append(
         (time.monotonic(), conv.twist_to_velocity(m))), 50)
     feeder.create_subscription(DiagnosticArray, '/diagnostics', lambda m: statuses.extend(
         s for s in m.status if s.name == DIAGNOSTIC_NAME), 10)
-
-    def run(t0: float, seconds: float, with_clock: bool = True) -> None:
-        for k in range(int(seconds * 100)):
-            t = t0 + 0.01 * k
-            if with_clock:
-                clock.publish(conv.clock_message(t))
-            if k % 2 == 0:
-                for i, pub in enumerate(pubs):
-                    pub.publish(conv.range_message(float(ranges[i]), t, 'base_link', 0.05,
-                                                   200.0, 0.0))
-            for _ in range(4):
-                executor.spin_once(timeout_sec=0.002)
 
     try:
         run(100.0, 3.0)
@@ -756,9 +736,7 @@ def test_sim_time_jumps_back_and_stops(context: Context) -> None:
                    and 'clock stopped' in s.message]
         assert stalled, [(s.level, s.message) for s in statuses[-5:]]
     finally:
-        executor.shutdown(timeout_sec=1.0)
-        feeder.destroy_node()
-        node.destroy_node()
+        rig.close()
 
 
 # ----------------------------------------------------------------------------------- load

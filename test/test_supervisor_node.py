@@ -31,8 +31,7 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from ros_util import node_environment, private_context, Spinner  # noqa: E402
-from rosgraph_msgs.msg import Clock  # noqa: E402
+from ros_util import node_environment, private_context, SimClockFeeder, Spinner  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
@@ -299,32 +298,14 @@ def test_final_zero_command_on_sigint(live: Harness) -> None:
 def test_time_going_backwards_resets(context: Context) -> None:
     """In-process on sim time: /clock jumps back, the state resets and /diagnostics warns."""
     node = SupervisorNode(context=context, parameter_overrides=_overrides(use_sim_time=True))
-    feeder = Node('supervisor_test_clock', context=context)
-    executor = SingleThreadedExecutor(context=context)
-    executor.add_node(node)
-    executor.add_node(feeder)
-    clock = feeder.create_publisher(Clock, '/clock', 10)
-    pubs = [feeder.create_publisher(Range, f'range/{n}', qos_profile_sensor_data)
-            for n in NAMES]
+    rig = SimClockFeeder(context, node, 'supervisor_test_clock', NAMES, TRUE_RANGES)
+    feeder, run = rig.node, rig.run
     statuses: list[DiagnosticStatus] = []
     states: list[dict[str, float]] = []
     feeder.create_subscription(DiagnosticArray, '/diagnostics',
                                lambda m: statuses.extend(m.status), 10)
     feeder.create_subscription(Float64MultiArray, '/supervisor/state',
                                lambda m: states.append(conv.multiarray_to_dict(m)), 10)
-
-    def run(t0: float, seconds: float) -> None:
-        for k in range(int(seconds * 100)):
-            t = t0 + 0.01 * k
-            clock.publish(conv.clock_message(t))
-            if k % 2 == 0:
-                for i, pub in enumerate(pubs):
-                    pub.publish(conv.range_message(float(TRUE_RANGES[i]), t, 'base_link',
-                                                   0.05, 200.0, 0.0))
-            # Always the same timeout: rclpy restarts its ready-list when it changes, and
-            # then the first ready subscription starves the others.
-            for _ in range(4):
-                executor.spin_once(timeout_sec=0.002)
 
     try:
         run(100.0, 3.0)
@@ -338,6 +319,4 @@ def test_time_going_backwards_resets(context: Context) -> None:
                   and 'time went backwards' in s.message]
         assert warned, [(s.level, s.message) for s in statuses]
     finally:
-        executor.shutdown(timeout_sec=1.0)
-        feeder.destroy_node()
-        node.destroy_node()
+        rig.close()
