@@ -272,15 +272,8 @@ def register(subparsers: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``bench`` alone (``python -m formation_keeper.bench``)."""
-    parser = argparse.ArgumentParser(prog='formation-keeper')
-    sub = parser.add_subparsers(dest='command', required=True)
-    register(sub)
-    args = parser.parse_args(['bench', *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args) or 0)
-    except FormationKeeperError as exc:
-        print(f'formation-keeper bench: error: {exc}', file=sys.stderr)
-        return 2
+    from formation_keeper.cli import main as cli_main
+    return cli_main(['bench', *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == '__main__':

@@ -818,15 +818,8 @@ def register(subparsers: Any, func: Callable[[argparse.Namespace], int] = cmd_sw
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``sweep`` alone (``python -m formation_keeper.sweep``), as the CLI does."""
-    parser = argparse.ArgumentParser(prog='formation-keeper')
-    sub = parser.add_subparsers(dest='command', required=True)
-    register(sub)
-    args = parser.parse_args(['sweep', *(sys.argv[1:] if argv is None else argv)])
-    try:
-        return int(args.func(args) or 0)
-    except FormationKeeperError as exc:
-        print(f'formation-keeper sweep: error: {exc}', file=sys.stderr)
-        return 2
+    from formation_keeper.cli import main as cli_main
+    return cli_main(['sweep', *(sys.argv[1:] if argv is None else argv)])
 
 
 if __name__ == '__main__':
