@@ -54,11 +54,9 @@ from formation_keeper.core.scenario import range_error_norm, Truth
 from formation_keeper.core.simulate import noise_model
 from formation_keeper.nodes import conversions as conv
 from formation_keeper.nodes.params import (
-    declare_parameters,
-    refuse_read_only,
+    declare_node_parameters,
     run_node,
     spec_values,
-    unknown_overrides,
 )
 
 FloatArray = NDArray[np.float64]
@@ -83,12 +81,9 @@ class NeighborSimNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        values = declare_parameters(self, ALL_PARAMETERS)
-        for name in unknown_overrides(self, ALL_PARAMETERS):
-            self.get_logger().warning(f'ignoring unknown parameter {name!r}')
+        values = declare_node_parameters(self, ALL_PARAMETERS)
         self.config = ScenarioConfig.from_params(
             spec_values(values, NEIGHBOR_SIM_NODE_PARAMETERS))
-        self.add_on_set_parameters_callback(refuse_read_only(ALL_PARAMETERS))
         cfg = self.config
         self.publish_clock = bool(values['publish_clock'])
         self.time_scale = float(values['time_scale'])

@@ -194,6 +194,19 @@ def refuse_read_only(specs: Sequence[ParameterSpec]
     return callback
 
 
+def declare_node_parameters(node: Node, specs: Sequence[ParameterSpec]) -> dict[str, Any]:
+    """
+    What every node does with its spec table: declare it (:func:`declare_parameters`), warn
+    about each override it does not know (:func:`unknown_overrides`), refuse changes to the
+    read-only ones (:func:`refuse_read_only`). Returns ``{name: value}``.
+    """
+    values = declare_parameters(node, specs)
+    for name in unknown_overrides(node, specs):
+        node.get_logger().warning(f'ignoring unknown parameter {name!r}')
+    node.add_on_set_parameters_callback(refuse_read_only(specs))
+    return values
+
+
 def spec_values(values: Mapping[str, Any], specs: Iterable[ParameterSpec]) -> dict[str, Any]:
     """The entries of ``values`` that ``specs`` name (e.g. the core's part of a node's dict)."""
     return {s.name: values[s.name] for s in specs if s.name in values}

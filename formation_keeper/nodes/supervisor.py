@@ -59,11 +59,9 @@ from formation_keeper.core.config import (
 from formation_keeper.core.supervisor import LinkStats, OK, STALE, Supervisor, TIME_RESET, WAITING
 from formation_keeper.nodes import conversions as conv
 from formation_keeper.nodes.params import (
-    declare_parameters,
-    refuse_read_only,
+    declare_node_parameters,
     run_node,
     spec_values,
-    unknown_overrides,
 )
 
 NODE_NAME = 'supervisor'
@@ -120,11 +118,8 @@ class SupervisorNode(Node):
 
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(NODE_NAME, **kwargs)
-        values = declare_parameters(self, ALL_PARAMETERS)
-        for name in unknown_overrides(self, ALL_PARAMETERS):
-            self.get_logger().warning(f'ignoring unknown parameter {name!r}')
+        values = declare_node_parameters(self, ALL_PARAMETERS)
         self.config = SupervisorConfig.from_params(spec_values(values, SUPERVISOR_PARAMETERS))
-        self.add_on_set_parameters_callback(refuse_read_only(ALL_PARAMETERS))
         self.supervisor = Supervisor(self.config)
         self.names = self.config.neighbor_names
         self.stamped = bool(values['use_stamped_cmd_vel'])
