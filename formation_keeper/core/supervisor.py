@@ -145,10 +145,10 @@ class _Gains:
     def __init__(self, n_e: int, margin: float, rate: float, h0: float) -> None:
         self.margin = margin
         self.rate = rate
-        self.f, self.k = double_pole_gains(POLE_FACTOR * margin)
-        self.estimator = MultiEstimator(n_e, self.f)
-        self.controller = CertaintyEquivalenceController(self.k)
-        self.mats = _row_matrices(self.estimator.a, self.f, self.k)
+        f, k = double_pole_gains(POLE_FACTOR * margin)
+        self.estimator = MultiEstimator(n_e, f)
+        self.controller = CertaintyEquivalenceController(k)
+        self.mats = _row_matrices(self.estimator.a, f, k)
         self.mat_norm = max(float(np.linalg.norm(m, 2)) for m in self.mats)
         self.h0 = h0
         self.nominal: _RowTransition | None = None
@@ -332,8 +332,8 @@ class Supervisor:
         # 0.05 s for lambda = 0.6).
         horizon = max(120.0, 72.0 / gains.margin)
         step = max(0.05, 0.03 / gains.margin)
-        return dwell_time_bound(self.pset, gains.estimator.a, B, gains.f, gains.k,
-                                np.array([0.0, 1.0]), gains.rate, horizon=horizon, step=step)
+        return dwell_time_bound(self.pset, gains.estimator.a, B, gains.estimator.f,
+                                gains.controller.k, C, gains.rate, horizon=horizon, step=step)
 
     def _set_gains(self, gains: _Gains) -> None:
         self.gains = gains
@@ -377,10 +377,6 @@ class Supervisor:
         return 'accepted'
 
     # ------------------------------------------------------------------------------ step
-    def _transition(self, h: float) -> _RowTransition:
-        """The exact transition over ``h`` of the gains in use (see :meth:`_Gains.transition`)."""
-        return self.gains.transition(h)
-
     def _integrate(self, h: float) -> bool:
         """Advance E, C, the integrator and M by ``h`` with ``e`` held; return saturation."""
         tr = self.gains.transition(h)
