@@ -37,7 +37,7 @@ from geometry_msgs.msg import PoseStamped, Twist  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from ros_util import private_context, SimClockFeeder, Spinner  # noqa: E402
+from ros_util import node_environment, private_context, SimClockFeeder, Spinner  # noqa: E402
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file, ScenarioFile  # noqa: E402
@@ -67,13 +67,10 @@ SUPERVISOR_FLAGS = ('dwell_time_check:=false',)
 
 # ------------------------------------------------------------------------------- processes
 def _environment(domain: int = DOMAIN_ID, **extra: str) -> dict[str, str]:
-    env = dict(os.environ)
-    env.update(ROS_DOMAIN_ID=str(domain), ROS_AUTOMATIC_DISCOVERY_RANGE='LOCALHOST',
-               PYTHONUNBUFFERED='1', RCUTILS_COLORIZED_OUTPUT='0',
-               RCUTILS_LOGGING_BUFFERED_STREAM='0', OMP_NUM_THREADS='1',
+    # node_environment, plus unbuffered logs and one BLAS thread per child (many run at once).
+    env = node_environment(domain)
+    env.update(RCUTILS_LOGGING_BUFFERED_STREAM='0', OMP_NUM_THREADS='1',
                OPENBLAS_NUM_THREADS='1')
-    env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
-    env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
     env.update(extra)
     return env
 
