@@ -15,7 +15,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-from typing import Any, Mapping, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
 
@@ -227,10 +227,16 @@ def _float(params: Mapping[str, Any], spec: ParameterSpec) -> float:
     value = float(value)
     if not math.isfinite(value):
         raise ConfigError(spec.name, f'must be finite, got {value}')
+    return _in_bounds(spec, value)
+
+
+def _in_bounds(spec: ParameterSpec, value: Any,
+               show: Callable[[float], Any] = lambda bound: bound) -> Any:
+    """``value`` if within the spec's bounds (shown as ``show(bound)``), else ConfigError."""
     if spec.minimum is not None and value < spec.minimum:
-        raise ConfigError(spec.name, f'{value} is below the minimum {spec.minimum}')
+        raise ConfigError(spec.name, f'{value} is below the minimum {show(spec.minimum)}')
     if spec.maximum is not None and value > spec.maximum:
-        raise ConfigError(spec.name, f'{value} is above the maximum {spec.maximum}')
+        raise ConfigError(spec.name, f'{value} is above the maximum {show(spec.maximum)}')
     return value
 
 
@@ -238,11 +244,7 @@ def _int(params: Mapping[str, Any], spec: ParameterSpec) -> int:
     value = params.get(spec.name, spec.default)
     if isinstance(value, bool) or not isinstance(value, int):
         raise ConfigError(spec.name, f'expected an integer, got {value!r}')
-    if spec.minimum is not None and value < spec.minimum:
-        raise ConfigError(spec.name, f'{value} is below the minimum {int(spec.minimum)}')
-    if spec.maximum is not None and value > spec.maximum:
-        raise ConfigError(spec.name, f'{value} is above the maximum {int(spec.maximum)}')
-    return value
+    return int(_in_bounds(spec, value, int))
 
 
 def _bool(params: Mapping[str, Any], spec: ParameterSpec) -> bool:
