@@ -39,6 +39,7 @@ from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.simulate import simulate
 from formation_keeper.core.supervisor import Command, Supervisor
+from formation_keeper.entry import run_subcommand
 
 FloatArray = NDArray[np.float64]
 
@@ -271,9 +272,8 @@ def register(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Run ``bench`` alone (``python -m formation_keeper.bench``)."""
-    from formation_keeper.cli import main as cli_main
-    return cli_main(['bench', *(sys.argv[1:] if argv is None else argv)])
+    """Run ``bench`` alone (``python -m formation_keeper.bench``), as the CLI does."""
+    return run_subcommand('bench', register, argv)
 
 
 if __name__ == '__main__':

@@ -16,8 +16,9 @@ import time
 from typing import Any, Callable, Sequence
 
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.entry import EXIT_USER_ERROR, run_entry
 
-EXIT_USER_ERROR = 2
+__all__ = ['build_parser', 'EXIT_USER_ERROR', 'main']
 
 
 def _write_table(path: Path, columns: dict[str, Any]) -> None:
@@ -288,16 +289,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of ``formation-keeper``."""
     parser = build_parser()
     args = parser.parse_args(argv)
-    from formation_keeper.blas import limit_blas_threads
-    limit_blas_threads()
-    try:
-        return int(args.func(args) or 0)
-    except FormationKeeperError as exc:
-        print(f'formation-keeper {args.command}: error: {exc}', file=sys.stderr)
-        return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print(f'formation-keeper {args.command}: interrupted', file=sys.stderr)
-        return 130
+    return run_entry(f'formation-keeper {args.command}', lambda: args.func(args))
 
 
 if __name__ == '__main__':

@@ -45,6 +45,7 @@ from typing import Any, IO, Mapping, Sequence
 from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import convergence_time, DEFAULT_THRESHOLD
+from formation_keeper.entry import run_entry
 
 PACKAGE = 'formation_keeper'
 # Domains the launcher picks from when none is given (clear of the usual 0 and of tests' 20-50).
@@ -505,7 +506,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog='python -m formation_keeper.launcher',
                                      description=__doc__.split('\n\n')[0].strip())
     add_arguments(parser)
-    return run_from_args(parser.parse_args(argv))
+    args = parser.parse_args(argv)
+    return run_entry('launcher', lambda: run_from_args(args))
 
 
 if __name__ == '__main__':

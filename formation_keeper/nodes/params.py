@@ -36,7 +36,6 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 
-from formation_keeper.blas import limit_blas_threads
 from formation_keeper.core.config import (
     BOOL,
     DOUBLE,
@@ -47,9 +46,10 @@ from formation_keeper.core.config import (
     STRING_ARRAY,
 )
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
+from formation_keeper.entry import EXIT_USER_ERROR, run_entry
 
 # Exit code of a node started with invalid parameters (as argparse uses for usage errors).
-EXIT_BAD_PARAMETERS = 2
+EXIT_BAD_PARAMETERS = EXIT_USER_ERROR
 # Longest time the spin loop blocks before it looks at the stop flag (s): bounds how long a
 # SIGINT/SIGTERM takes to be noticed when no timer or message wakes the executor.
 SPIN_TIMEOUT = 0.1
@@ -223,6 +223,11 @@ def run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None = N
     The Jazzy pattern: ``KeyboardInterrupt`` and ``ExternalShutdownException`` end the spin,
     ``destroy_node`` and ``rclpy.try_shutdown`` run in ``finally``.
     """
+    return run_entry(name, lambda: _run_node(factory, name, args, before_destroy))
+
+
+def _run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None,
+              before_destroy: Callable[[NodeT], None] | None) -> int:
     try:
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as exc:  # noqa: BLE001 - rcl reports bad --ros-args this way
@@ -234,7 +239,6 @@ def run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None = N
         stop['signal'] = signum
 
     previous = {sig: signal.signal(sig, on_signal) for sig in (signal.SIGINT, signal.SIGTERM)}
-    limit_blas_threads()
     node: NodeT | None = None
     code = 0
     try:
