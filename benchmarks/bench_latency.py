@@ -44,6 +44,7 @@ if str(ROOT) not in sys.path:
 
 import numpy as np  # noqa: E402
 
+from formation_keeper.core.types import Status  # noqa: E402
 from formation_keeper.launcher import child_environment, node_command, pick_domain_from  # noqa: E402
 
 CONFIG = ROOT / 'config' / 'default.yaml'
@@ -177,7 +178,7 @@ def measure(duration: float, domain: int) -> dict[str, Any]:
     node.create_timer(1.0 / RANGE_RATE, send)
     try:
         end = time.monotonic() + STARTUP_TIMEOUT
-        while status[0] != conv.STATUS_CODES['ok'] or node.count_subscribers('range/n1') < 2:
+        while status[0] != Status.OK.code or node.count_subscribers('range/n1') < 2:
             executor.spin_once(timeout_sec=0.01)
             if time.monotonic() > end:
                 raise RuntimeError('supervisor or echo did not come up')

@@ -4,8 +4,9 @@ Where the supervisor's tick goes: ``timeit`` of its pieces (a developer's tool).
 Usage: ``python benchmarks/bench_tick_pieces.py [--number N]``. Runs the default scenario for
 20 s so that the supervisor is converged and its transitions are cached, then times, one BLAS
 thread, each piece of a 50 Hz tick on that state: the exact integration of the row systems and
-the monitor (``_integrate``), one ``add_range`` (with its gate), the error vector, the gain
-schedule, and the rest of ``update`` (the pieces stubbed out, the switching logic idle). It
+the monitor (``_integrate``), one ``add_range`` (with its gate), the error vector
+(``intake.error``), the gain schedule (``schedule.update``), and the rest of ``update`` (the
+pieces stubbed out, the switching logic idle). It
 calls private methods on purpose; the figures are per call, in microseconds.
 """
 
@@ -41,11 +42,13 @@ def main() -> None:
     def per_call(func: object) -> float:
         return timeit.timeit(func, number=args.number) / args.number * 1e6  # type: ignore
 
+    schedule = sup.schedule
     figures = {
         '_integrate (row systems + monitor)': per_call(lambda: sup._integrate(h)),
         'add_range (one sample, gate)': per_call(lambda: sup.add_range(0, t, held[0])),
-        '_set_error (error vector)': per_call(sup._set_error),
-        '_schedule (fine mode)': per_call(lambda: sup._schedule(t, h)),
+        'intake.error (error vector)': per_call(sup.intake.error),
+        'schedule.update (fine mode)': per_call(lambda: schedule.update(t, h, (0.0, 0.0),
+                                                                        False)),
     }
     clock = [t]
 
@@ -56,8 +59,9 @@ def main() -> None:
         sup.update(clock[0])
 
     sup._integrate = lambda step: False  # type: ignore[method-assign]
-    sup._set_error = lambda: None  # type: ignore[method-assign]
-    sup._schedule = lambda now, step: None  # type: ignore[method-assign]
+    e = sup.intake.error()
+    sup.intake.error = lambda: e  # type: ignore[method-assign]
+    schedule.update = lambda now, step, offset, saturated: False  # type: ignore[method-assign]
     sup.logic.idle = lambda dt: True  # type: ignore[method-assign]
     figures['update without the pieces above'] = per_call(bare_update)
     for name, value in figures.items():

@@ -38,7 +38,8 @@ from numpy.typing import NDArray
 from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.simulate import simulate
-from formation_keeper.core.supervisor import Command, Supervisor
+from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Command
 from formation_keeper.entry import run_subcommand
 
 FloatArray = NDArray[np.float64]

@@ -42,10 +42,11 @@ import time
 from types import FrameType
 from typing import Any, IO, Mapping, Sequence
 
+from formation_keeper import entry
 from formation_keeper.core.config import ScenarioFile
+from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import convergence_time, DEFAULT_THRESHOLD
-from formation_keeper.entry import run_entry
 
 PACKAGE = 'formation_keeper'
 # Domains the launcher picks from when none is given (clear of the usual 0 and of tests' 20-50).
@@ -61,9 +62,9 @@ PROGRESS_PERIOD = 5.0
 STARTUP_TIMEOUT = 30.0
 # Spin timeout of the launcher's own loop (s): how fast it notices a signal or a dead child.
 LOOP_PERIOD = 0.1
-EXIT_OK = 0
-EXIT_NODE_FAILED = 1
-EXIT_BAD_CONFIG = 2
+EXIT_OK = entry.EXIT_OK
+EXIT_NODE_FAILED = entry.EXIT_FAILURE
+EXIT_BAD_CONFIG = entry.EXIT_USER_ERROR
 # Exit statuses that count as a clean stop after SIGINT (0, or killed by SIGINT itself).
 CLEAN_STOP_CODES = frozenset({0, -signal.SIGINT, 128 + signal.SIGINT})
 
@@ -322,6 +323,9 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     config = Path(config_path if config_path is not None else default_config_path()).resolve()
     try:
         scenario = ScenarioFile.load(config)
+        # The geometry and the parameter set too, so that a co-linear shape is refused here,
+        # not by a supervisor that dies after the simulator started.
+        parameter_set_for(scenario.supervisor)
     except FormationKeeperError as exc:
         _say(f'error: {exc}', out)
         return EXIT_BAD_CONFIG
@@ -507,7 +511,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                      description=__doc__.split('\n\n')[0].strip())
     add_arguments(parser)
     args = parser.parse_args(argv)
-    return run_entry('launcher', lambda: run_from_args(args))
+    return entry.run_entry('launcher', lambda: run_from_args(args))
 
 
 if __name__ == '__main__':

@@ -13,7 +13,7 @@ from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.scenario import Truth
 from formation_keeper.core.simulate import simulate
-from formation_keeper.core.supervisor import Command
+from formation_keeper.core.types import Command
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
 

@@ -18,6 +18,7 @@ from formation_keeper.core.config import (
     SUPERVISOR_PARAMETERS,
     SupervisorConfig,
 )
+from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -49,7 +50,8 @@ GOOD = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284,
 def test_bad_supervisor_parameter_is_named(change: dict, parameter: str) -> None:
     """Each mistake raises ConfigError whose message names the parameter."""
     with pytest.raises(ConfigError) as info:
-        SupervisorConfig.from_params({**GOOD, **change})
+        # The values, then the geometry and the parameter set (what a Supervisor builds).
+        parameter_set_for(SupervisorConfig.from_params({**GOOD, **change}))
     assert info.value.parameter == parameter
     assert parameter in str(info.value)
 

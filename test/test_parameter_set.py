@@ -8,13 +8,13 @@ import numpy as np
 import pytest
 
 from formation_keeper.core.config import SupervisorConfig
+from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import sigma_min
 from formation_keeper.core.parameter_set import (
     Ball,
     ball_argmin,
     balls_argmin,
-    build_parameter_set,
     objective,
     ParameterSet,
     unconstrained_argmin,
@@ -174,7 +174,7 @@ def test_vectorised_argmin_matches_the_ball_loop(m: int, kind: str) -> None:
 @pytest.mark.parametrize('seed', range(20))
 def test_vectorised_argmin_over_the_heading_cover_matches_the_ball_loop(seed: int) -> None:
     """The default 14-ball heading cover, with full-rank and rank-one monitors."""
-    pset = build_parameter_set(SupervisorConfig.from_params(TRIANGLE))
+    pset = parameter_set_for(SupervisorConfig.from_params(TRIANGLE))
     rng = np.random.default_rng(seed)
     for kind in ('full', 'rank_one', 'rank_one_hard'):
         w12, w22 = monitor_of_kind(rng, 2, kind)
@@ -235,7 +235,7 @@ def test_argmin_follows_a_replaced_ball_list() -> None:
 def test_heading_cover_contains_the_arc_and_misses_the_singular_set() -> None:
     """Every G_f R(phi), phi on the full circle, lies in a ball; no ball touches det = 0."""
     cfg = SupervisorConfig.from_params(TRIANGLE)
-    pset = build_parameter_set(cfg)
+    pset = parameter_set_for(cfg)
     geo = pset.geometry
     assert geo is not None
     for phi in np.linspace(-math.pi, math.pi, 721):
@@ -246,8 +246,8 @@ def test_heading_cover_contains_the_arc_and_misses_the_singular_set() -> None:
 
 def test_partial_heading_interval_uses_fewer_balls() -> None:
     """A tighter prior needs fewer balls and still covers its interval."""
-    full = build_parameter_set(SupervisorConfig.from_params(TRIANGLE))
-    part = build_parameter_set(SupervisorConfig.from_params(
+    full = parameter_set_for(SupervisorConfig.from_params(TRIANGLE))
+    part = parameter_set_for(SupervisorConfig.from_params(
         {**TRIANGLE, 'heading_uncertainty': 0.3, 'nominal_heading': 1.0}))
     assert len(part.balls) < len(full.balls)
     for phi in np.linspace(0.7, 1.3, 61):
@@ -260,9 +260,9 @@ def test_ball_touching_singular_matrix_is_refused() -> None:
     with pytest.raises(ConfigError, match='ball_radii'):
         ParameterSet([Ball(c, 0.5)], c)
     with pytest.raises(ConfigError, match='ball_radii'):
-        SupervisorConfig.from_params({**TRIANGLE, 'parameter_set': 'balls',
-                                      'ball_centers': [2.0, 0.0, 0.0, 0.5],
-                                      'ball_radii': [0.6]})
+        parameter_set_for(SupervisorConfig.from_params({**TRIANGLE, 'parameter_set': 'balls',
+                                                        'ball_centers': [2.0, 0.0, 0.0, 0.5],
+                                                        'ball_radii': [0.6]}))
 
 
 def test_explicit_balls() -> None:
@@ -270,7 +270,7 @@ def test_explicit_balls() -> None:
     cfg = SupervisorConfig.from_params({**TRIANGLE, 'parameter_set': 'balls',
                                         'ball_centers': [8, 0, 4, 6.9, -8, 0, -4, -6.9],
                                         'ball_radii': [1.0, 1.0]})
-    pset = build_parameter_set(cfg)
+    pset = parameter_set_for(cfg)
     assert len(pset.balls) == 2
 
 

@@ -42,6 +42,7 @@ from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file, ScenarioFile  # noqa: E402
 from formation_keeper.core.simulate import simulate  # noqa: E402
+from formation_keeper.core.types import Status  # noqa: E402
 from formation_keeper.launcher import pick_domain_from  # noqa: E402
 from formation_keeper.nodes import conversions as conv  # noqa: E402
 from formation_keeper.nodes.supervisor import DIAGNOSTIC_NAME  # noqa: E402
@@ -60,8 +61,8 @@ SLACK = 0.3
 CONVERGED = 0.1              # m, truth range error
 STARTUP_TIMEOUT = 30.0
 CONVERGE_TIMEOUT = 60.0
-STALE_CODE = conv.STATUS_CODES['stale']
-OK_CODE = conv.STATUS_CODES['ok']
+STALE_CODE = Status.STALE.code
+OK_CODE = Status.OK.code
 SUPERVISOR_FLAGS = ('dwell_time_check:=false',)
 
 

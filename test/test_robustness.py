@@ -14,7 +14,8 @@ import pytest
 from formation_keeper.core.config import ScenarioFile, SupervisorConfig
 from formation_keeper.core.gate import RangeGate
 from formation_keeper.core.simulate import simulate
-from formation_keeper.core.supervisor import OK, STALE, Supervisor, TIME_RESET, WAITING
+from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Status
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ScenarioFile.load(ROOT / 'config' / 'default.yaml')
@@ -94,13 +95,13 @@ def test_stale_link_stops_the_robot_and_resumes() -> None:
         ranges = [6.0, 5.5, 7.0] if not silent else [6.0, math.nan, 7.0]
         cmd = sup.update(t, np.array(ranges))
         statuses.append((t, cmd.status, float(np.linalg.norm(cmd.velocity))))
-    stale = [(t, s, v) for t, s, v in statuses if s == STALE]
+    stale = [(t, s, v) for t, s, v in statuses if s == Status.STALE]
     assert stale, 'never went stale'
     first = stale[0][0]
     assert first <= 4.0 + cfg.stale_timeout + dt + 1e-9
     assert all(v == 0.0 for _, _, v in stale)
     after = [s for t, s, _ in statuses if t > 6.0 + dt]
-    assert after and all(s == OK for s in after)
+    assert after and all(s == Status.OK for s in after)
 
 
 def test_time_going_backwards_resets() -> None:
@@ -109,12 +110,12 @@ def test_time_going_backwards_resets() -> None:
     for tick in range(100):
         sup.update(tick * 0.02, np.array([6.0, 5.5, 7.0]))
     cmd = sup.update(0.5, np.array([6.0, 5.5, 7.0]))
-    assert cmd.status == TIME_RESET and sup.time_resets == 1
-    assert sup.update(0.52, np.array([6.0, 5.5, 7.0])).status == WAITING
+    assert cmd.status == Status.TIME_RESET and sup.time_resets == 1
+    assert sup.update(0.52, np.array([6.0, 5.5, 7.0])).status == Status.WAITING
     for tick in range(27, 100):
         cmd = sup.update(tick * 0.02, np.array([6.0, 5.5, 7.0]))
         assert np.all(np.isfinite(cmd.velocity))
-    assert cmd.status == OK
+    assert cmd.status == Status.OK
 
 
 def test_runs_are_deterministic() -> None:

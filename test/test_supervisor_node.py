@@ -36,6 +36,7 @@ from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file  # noqa: E402
+from formation_keeper.core.types import Status  # noqa: E402
 from formation_keeper.launcher import pick_domain_from  # noqa: E402
 from formation_keeper.nodes import conversions as conv  # noqa: E402
 from formation_keeper.nodes.supervisor import (  # noqa: E402
@@ -309,12 +310,12 @@ def test_time_going_backwards_resets(context: Context) -> None:
 
     try:
         run(100.0, 3.0)
-        assert states and states[-1]['status'] == conv.STATUS_CODES['ok']
+        assert states and states[-1]['status'] == Status.OK.code
         assert node.supervisor.time_resets == 0
         run(10.0, 2.5)
         assert node.supervisor.time_resets == 1
-        assert conv.STATUS_CODES['time_reset'] in [s['status'] for s in states]
-        assert states[-1]['status'] == conv.STATUS_CODES['ok']      # running again
+        assert Status.TIME_RESET.code in [s['status'] for s in states]
+        assert states[-1]['status'] == Status.OK.code      # running again
         warned = [s for s in statuses if s.level == DiagnosticStatus.WARN
                   and 'time went backwards' in s.message]
         assert warned, [(s.level, s.message) for s in statuses]

@@ -119,25 +119,55 @@ def test_no_switch_when_the_current_estimate_is_best() -> None:
     assert logic.switches == 0
 
 
-def _rhs_17(cfg: SupervisorConfig, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
-    """The 17 ODEs of Sec. 3 written out directly, for a reference solution."""
-    f, k = double_pole_gains(1.5 * cfg.estimator_margin)
-    a = A0 - np.outer(B, f)
-    lam0 = cfg.convergence_rate
+def _rhs_composed(sup: Supervisor, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
+    """
+    The 17 ODEs of Sec. 3 composed from the named pieces the Supervisor is built from.
+
+    E (``MultiEstimator.derivative``, eqs. 25-26), C (``CertaintyEquivalenceController.rate``,
+    eq. 27), the integrator (eq. 11) and M (``Monitor.phi``/``Monitor.derivative``, eq. 28):
+    what the fused row system must reproduce.
+    """
+    est, ctrl, mon = sup.estimator, sup.controller, sup.monitor
+    m = sup.n_e
 
     def rhs(t: float, s: np.ndarray) -> np.ndarray:
-        z1, z2 = s[:4].reshape(2, 2), s[4:8].reshape(2, 2)
-        w = s[10:].reshape(4, 4)
-        u = np.linalg.solve(g_hat, (z1 + g_hat @ z2) @ k)
-        phi = np.concatenate([z1 @ B - e, z2 @ B])
-        return np.concatenate([(z1 @ a + np.outer(e, f)).ravel(),
-                               (z2 @ a + np.outer(u, C)).ravel(), u,
-                               (-2 * lam0 * w + np.outer(phi, phi)).ravel()])
+        z1, z2 = s[:2 * m].reshape(m, 2), s[2 * m:2 * m + 4].reshape(2, 2)
+        w = s[2 * m + 6:].reshape(m + 2, m + 2)
+        u = ctrl.rate(g_hat, z1, z2)                     # eq. 27
+        dz1, dz2 = est.derivative(z1, z2, e, u)          # eqs. 25-26
+        dw = mon.derivative(w, mon.phi(z1, z2, e))       # eq. 28
+        return np.concatenate([dz1.ravel(), dz2.ravel(), u, dw.ravel()])   # u_0' = u (11)
     return rhs
 
 
+def test_composed_pieces_are_the_papers_17_odes() -> None:
+    """The composition of E, C and M is eqs. 25-28 written out (misprint fixed: u, not v)."""
+    cfg = SupervisorConfig.from_params(TRIANGLE)
+    sup = Supervisor(cfg)
+    rng = np.random.default_rng(7)
+    g_hat = sup.g_hat
+    e = rng.standard_normal(2)
+    f, k = double_pole_gains(1.5 * cfg.estimator_margin)
+    a = A0 - np.outer(B, f)
+    lam0 = cfg.convergence_rate
+    for _ in range(5):
+        s = rng.standard_normal(26)
+        z1, z2, w = s[:4].reshape(2, 2), s[4:8].reshape(2, 2), s[10:].reshape(4, 4)
+        u = np.linalg.solve(g_hat, (z1 + g_hat @ z2) @ k)
+        phi = np.concatenate([z1 @ B - e, z2 @ B])
+        by_hand = np.concatenate([(z1 @ a + np.outer(e, f)).ravel(),
+                                  (z2 @ a + np.outer(u, C)).ravel(), u,
+                                  (-2 * lam0 * w + np.outer(phi, phi)).ravel()])
+        np.testing.assert_allclose(_rhs_composed(sup, g_hat, e)(0.0, s), by_hand,
+                                   rtol=1e-12, atol=1e-12)
+
+
 def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
-    """Exact E, C, u_0 agree with DOP853 at 1e-9; Simpson on M at 1e-6 (h = 0.02 s)."""
+    """
+    The Supervisor's fused row system agrees with the composed E, C, M under DOP853.
+
+    Exact E, C, u_0 at 1e-9; Simpson on M at 1e-6 (h = 0.02 s, irregular steps).
+    """
     cfg = SupervisorConfig.from_params({**TRIANGLE, 'max_speed': 0.0, 'dwell_time': 100.0,
                                         'computation_time': 0.0, 'gate_enabled': False})
     sup = Supervisor(cfg)
@@ -152,7 +182,7 @@ def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
     t = 0.0
     for tick in range(1, 26):
         t_new = tick * 0.02 + (0.003 if tick % 3 else 0.0)  # irregular steps
-        sol = solve_ivp(_rhs_17(cfg, sup.g_hat, e), (t, t_new), state, rtol=1e-12,
+        sol = solve_ivp(_rhs_composed(sup, sup.g_hat, e), (t, t_new), state, rtol=1e-12,
                         atol=1e-14, method='DOP853')
         state = sol.y[:, -1]
         for i in range(3):
@@ -221,3 +251,49 @@ def test_jittered_steps_use_an_exact_taylor_correction() -> None:
             np.testing.assert_allclose(tr.sat_both[:, 3:], expm(sat * h), atol=1e-13)
         far = gains.transition(0.5)
         np.testing.assert_allclose(far.step[:, :6], expm(mat * 0.5), atol=1e-12)
+
+
+def test_row_generator_is_assembled_from_the_pieces() -> None:
+    """The generator M maps each basis row as E's derivative and C's row rate do (Sec. 9)."""
+    cfg = SupervisorConfig.from_params(TRIANGLE)
+    sup = Supervisor(cfg)
+    rng = np.random.default_rng(8)
+    for gains in (sup.coarse, sup.fine):
+        assert gains is not None
+        mat = gains.mats[0]
+        est, ctrl = gains.estimator, gains.controller
+        x = rng.standard_normal(6)
+        w, eps, z2 = x[0:2], x[2], x[3:5]
+        u = float((w + z2) @ ctrl.k)
+        dw, dz2 = est.derivative(w[None, :], z2[None, :], np.array([eps]), np.array([u]))
+        np.testing.assert_allclose(x @ mat, [*dw[0], 0.0, *dz2[0], u], atol=1e-12)
+
+
+def test_start_and_resume_set_the_readout_along_b() -> None:
+    """Z_1 b = e after match_readout; shift_readout moves Z_1 b by delta; only along b."""
+    rng = np.random.default_rng(9)
+    z1 = rng.standard_normal((3, 2))
+    before = z1.copy()
+    e = rng.standard_normal(3)
+    MultiEstimator.match_readout(z1, e)
+    np.testing.assert_allclose(z1 @ B, e, atol=1e-12)
+    orth = np.array([-B[1], B[0]])
+    np.testing.assert_allclose(z1 @ orth, before @ orth, atol=1e-12)
+    delta = rng.standard_normal(3)
+    MultiEstimator.shift_readout(z1, delta)
+    np.testing.assert_allclose(z1 @ B, e + delta, atol=1e-12)
+
+
+def test_links_error_is_the_geometry_error_vector() -> None:
+    """The intake's fast e (eq. 7, differenced) equals geometry.error_vector, n = 2, 3, 4."""
+    from formation_keeper.core.gate import RangeGate
+    from formation_keeper.core.geometry import error_vector
+    from formation_keeper.core.links import RangeLinks
+    rng = np.random.default_rng(10)
+    for n in (2, 3, 4):
+        desired = rng.uniform(1.0, 5.0, n)
+        links = RangeLinks(desired, 0.05, 200.0, [RangeGate(enabled=False) for _ in range(n)])
+        ranges = rng.uniform(1.0, 9.0, n)
+        for i, y in enumerate(ranges):
+            assert links.offer(i, 0.1, float(y)) == 'accepted'
+        np.testing.assert_allclose(links.error(), error_vector(ranges, desired), rtol=1e-13)

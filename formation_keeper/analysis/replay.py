@@ -10,14 +10,9 @@ debuggable. With other parameters (``--params``) the replay shows what they woul
 commanded. A bag without an input log (a field bag of range drivers only) is replayed from its
 ``range/<name>`` topics with receive times as sample times and ticks at ``control_rate``.
 
-Input-log layout (flat float64)::
-
-    [t_tick, tick, vx, vy, status_code, count, link_0, t_0, y_0, stamp_0, ..., stamp_{count-1}]
-
-where ``tick`` counts the supervisor's ticks from 0 and the samples (link, receipt time, value,
-header stamp) are those offered to it since the previous tick, in order. A log that does not
-start at tick 0 (the recorder joined late) cannot reproduce the commands: the replay says so
-instead of comparing.
+The input log's layout and codec are :mod:`formation_keeper.core.inputlog`, which the node
+imports too. A log that does not start at tick 0 (the recorder joined late) cannot reproduce
+the commands: the replay says so instead of comparing.
 """
 
 from __future__ import annotations
@@ -26,7 +21,7 @@ from dataclasses import dataclass, field
 import json
 import math
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -38,53 +33,16 @@ from formation_keeper.core.config import (
     SupervisorConfig,
 )
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.core.inputlog import decode_inputs, Tick
 from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Status, Verdict
 
 FloatArray = NDArray[np.float64]
 
-STATUS_CODES = {'waiting': 0, 'ok': 1, 'stale': 2, 'time_reset': 3}
-STATUS_NAMES = {v: k for k, v in STATUS_CODES.items()}
-HEADER = 6
-SAMPLE = 4
 # Replayed and recorded commands agree if they differ by at most this (m/s); the same code on
 # the same inputs gives identical floats, so anything above it means a real difference.
 REPRODUCTION_TOLERANCE = 1e-9
 _SUPERVISOR_KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
-
-
-def encode_inputs(t: float, tick: int, velocity: Sequence[float], status: str,
-                  samples: Sequence[tuple[int, float, float, float]]) -> list[float]:
-    """Flatten one tick of the input log (see the module docstring)."""
-    out = [float(t), float(tick), float(velocity[0]), float(velocity[1]),
-           float(STATUS_CODES.get(status, -1)), float(len(samples))]
-    for link, ts, y, stamp in samples:
-        out.extend((float(link), float(ts), float(y), float(stamp)))
-    return out
-
-
-@dataclass(frozen=True)
-class Tick:
-    """One decoded tick of the input log."""
-
-    t: float
-    tick: int
-    velocity: tuple[float, float]
-    status: str
-    samples: tuple[tuple[int, float, float, float], ...]
-
-
-def decode_inputs(data: Sequence[float]) -> Tick:
-    """Inverse of :func:`encode_inputs`; raises FormationKeeperError on a malformed record."""
-    if len(data) < HEADER:
-        raise FormationKeeperError(f'input-log record too short ({len(data)} values)')
-    count = int(data[5])
-    if count < 0 or len(data) != HEADER + SAMPLE * count:
-        raise FormationKeeperError(f'input-log record of {len(data)} values does not hold '
-                                   f'{count} samples')
-    samples = tuple((int(data[j]), float(data[j + 1]), float(data[j + 2]), float(data[j + 3]))
-                    for j in range(HEADER, HEADER + SAMPLE * count, SAMPLE))
-    return Tick(float(data[0]), int(data[1]), (float(data[2]), float(data[3])),
-                STATUS_NAMES.get(int(data[4]), 'unknown'), samples)
 
 
 @dataclass
@@ -225,8 +183,8 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
     summary: dict[str, Any] = {'bag': str(bag), 'source': source, 'parameters': params_source,
                                'ticks': n_ticks, 'switches': len(switches),
                                'samples': len(verdicts),
-                               'gated': sum(1 for v in verdicts if v[3] == 'gated'),
-                               'invalid': sum(1 for v in verdicts if v[3] == 'invalid')}
+                               'gated': sum(1 for v in verdicts if v[3] == Verdict.GATED),
+                               'invalid': sum(1 for v in verdicts if v[3] == Verdict.INVALID)}
     if recorded is not None and n_ticks and ticks[0].tick != 0:
         summary['reproducible'] = False
         summary['first_tick'] = ticks[0].tick
@@ -252,7 +210,7 @@ def write_replay(result: ReplayResult, out: str | Path) -> list[Path]:
     if result.recorded_velocity is not None:
         cols['recorded_vx'] = result.recorded_velocity[:, 0]
         cols['recorded_vy'] = result.recorded_velocity[:, 1]
-    cols['status'] = np.array([STATUS_CODES.get(s, -1) for s in result.status], dtype=float)
+    cols['status'] = np.array([Status.code_of(s) for s in result.status], dtype=float)
     for j in range(result.g_hat.shape[1]):
         cols[f'ghat_{j}'] = result.g_hat[:, j]
     cols['monitor_signal'] = result.monitor_signal

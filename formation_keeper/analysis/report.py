@@ -20,9 +20,9 @@ from numpy.typing import NDArray
 
 from formation_keeper.analysis.replay import _topic, replay, ReplayResult, supervisor_params
 from formation_keeper.core.config import SUPERVISOR_PARAMETERS, SupervisorConfig
+from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
-from formation_keeper.core.parameter_set import build_parameter_set
 
 FloatArray = NDArray[np.float64]
 _KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
@@ -109,7 +109,7 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     gated = replayed.summary['gated'] if replayed else 0
     in_set = True
     if replayed is not None:
-        pset = build_parameter_set(cfg)
+        pset = parameter_set_for(cfg)
         uniq = np.unique(replayed.g_hat, axis=0)
         in_set = all(pset.in_cover(g.reshape(-1, 2)) for g in uniq)
     # Times in metrics.json count from the start of the run, as in simulate.

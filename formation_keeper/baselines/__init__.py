@@ -27,8 +27,8 @@ from formation_keeper.baselines.oracle import OracleController
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.scenario import Truth
-from formation_keeper.core.simulate import Controller
 from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Controller
 
 
 def _supervisor(truth: Truth, config: SupervisorConfig) -> Controller:

@@ -105,8 +105,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
-from formation_keeper.core.geometry import nominal_geometry
-from formation_keeper.core.supervisor import Command, OK, TIME_RESET, WAITING
+from formation_keeper.core.geometry import g_matrix, nominal_geometry
+from formation_keeper.core.types import Command, Status
 
 FloatArray = NDArray[np.float64]
 
@@ -412,10 +412,10 @@ class EkfController:
         if self.started and t < self.t - 1.0:
             self.resets += 1
             self._reset()
-            return Command(t, np.zeros(2), TIME_RESET)
+            return Command(t, np.zeros(2), Status.TIME_RESET)
         if not self.started:
             self.command = np.zeros(2)
-            return Command(t, np.zeros(2), WAITING)
+            return Command(t, np.zeros(2), Status.WAITING)
         self._predict(t)
         self._select()
         q = self.x[self.best, :2]
@@ -429,7 +429,7 @@ class EkfController:
             saturated = True
         c, s = math.cos(theta), math.sin(theta)
         self.command = np.array([c * world[0] + s * world[1], -s * world[0] + c * world[1]])
-        return Command(t, self.command.copy(), OK, saturated=saturated)
+        return Command(t, self.command.copy(), Status.OK, saturated=saturated)
 
 
 def _heading_grid(nominal: float, half_width: float, spacing: float
@@ -451,7 +451,7 @@ def _trilaterate(shape: FloatArray, ranges: FloatArray) -> list[FloatArray]:
     """Positions consistent with ``ranges`` to ``shape``: one for n >= 3, two mirrors for 2."""
     if shape.shape[0] >= 3:
         # ||q - s_i||^2 - ||q - s_n||^2 = y_i^2 - y_n^2 is linear in q; then Gauss-Newton.
-        g = 2.0 * (shape[-1][None, :] - shape[:-1])
+        g = g_matrix(shape)
         rhs = (ranges[:-1] ** 2 - ranges[-1] ** 2) - (np.sum(shape[:-1] ** 2, 1)
                                                        - np.sum(shape[-1] ** 2))
         q = np.linalg.lstsq(g, rhs, rcond=None)[0]

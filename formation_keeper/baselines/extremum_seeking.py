@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
-from formation_keeper.core.supervisor import Command, OK, WAITING
+from formation_keeper.core.types import Command, Status
 
 FloatArray = NDArray[np.float64]
 
@@ -179,7 +179,7 @@ class ExtremumSeekingController:
         tun = self.tuning
         h = self.period
         if not np.all(np.isfinite(self.held)):
-            return Command(t, np.zeros(2), WAITING)
+            return Command(t, np.zeros(2), Status.WAITING)
         # The dither phase counts ticks, so the demodulator and the motion share one clock.
         phase = self._dither(self._tick)
         amp = self._amp
@@ -209,7 +209,7 @@ class ExtremumSeekingController:
         saturated = bool(np.linalg.norm(seek) >= self.seek_limit)
         dither = (self._amp * self._dither(self._tick + 1) - amp * phase) / h
         self._tick += 1
-        return Command(t, seek + dither, OK, saturated=saturated)
+        return Command(t, seek + dither, Status.OK, saturated=saturated)
 
 
 class _MovingAverage:

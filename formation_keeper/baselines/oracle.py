@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.geometry import least_squares_target
 from formation_keeper.core.scenario import Truth
-from formation_keeper.core.supervisor import Command, OK
+from formation_keeper.core.types import Command, Status
 
 FloatArray = NDArray[np.float64]
 
@@ -75,4 +75,4 @@ class OracleController:
         if self.max_speed > 0.0 and speed > self.max_speed:
             world = world * (self.max_speed / speed)
             saturated = True
-        return Command(t, truth.rot.T @ world, OK, saturated=saturated)
+        return Command(t, truth.rot.T @ world, Status.OK, saturated=saturated)

@@ -399,12 +399,10 @@ class SupervisorConfig:
         if v['stale_timeout'] < 1.0 / v['control_rate']:
             raise ConfigError('stale_timeout', f'must be at least one control period '
                               f'({1.0 / v["control_rate"]:.4g} s)')
-        cfg = cls(**v)
-        # Geometry checks (co-linear shape, n = 2 circles that do not meet, balls touching the
-        # singular set) live with the geometry; run them now so errors surface at load time.
-        from formation_keeper.core.parameter_set import build_parameter_set
-        build_parameter_set(cfg)
-        return cfg
+        # The geometry checks (a co-linear shape, n = 2 circles that do not meet, balls
+        # touching the singular set) need the geometry, which this leaf module does not know:
+        # core.design.parameter_set_for makes them when the parameter set is built.
+        return cls(**v)
 
 
 @dataclass(frozen=True)

@@ -29,7 +29,8 @@ class MultiEstimator:
     The dynamics and readout of E, for ``n_e`` error components.
 
     It holds no state: the supervisor keeps ``(Z_1, Z_2)`` with the rest of the 17 ODEs and
-    integrates them exactly (see :mod:`formation_keeper.core.supervisor`).
+    integrates them exactly; the generator of that integration is assembled from
+    :meth:`derivative` (:mod:`formation_keeper.core.discretisation`).
     """
 
     def __init__(self, n_e: int, f: FloatArray) -> None:
@@ -41,6 +42,21 @@ class MultiEstimator:
                    u: FloatArray) -> tuple[FloatArray, FloatArray]:
         """Right-hand sides of eqs. 25 and 26."""
         return z1 @ self.a + np.outer(e, self.f), z2 @ self.a + np.outer(u, C)
+
+    @staticmethod
+    def match_readout(z1: FloatArray, e: FloatArray) -> None:
+        """
+        Set ``Z_1`` in place so that ``Z_1 b = e`` (the readout of eq. 25 equals the error).
+
+        Used at the start and after an outage (docs/algorithm.md Sec. 9): it changes ``Z_1``
+        only along ``b``, so ``R = Z_1 + G Z_2 - Q`` loses the part that ``e`` already tells.
+        """
+        z1 += np.outer(e - z1 @ B, B) / float(B @ B)
+
+    @staticmethod
+    def shift_readout(z1: FloatArray, delta: FloatArray) -> None:
+        """Shift ``Z_1 b`` by ``delta`` in place, changing ``Z_1`` only along ``b``."""
+        z1 += np.outer(delta, B) / float(B @ B)
 
     @staticmethod
     def readout(z1: FloatArray, z2: FloatArray, p: FloatArray) -> FloatArray:

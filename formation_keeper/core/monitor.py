@@ -9,9 +9,21 @@ The monitor M (eqs. 28-29).
 
 Only the blocks ``W_12`` and ``W_22`` move the minimiser; ``tr W_11`` is a common offset, kept for
 reporting the monitoring signal itself.
+
+In sampled time (docs/algorithm.md Sec. 9) ``W`` is advanced over a step ``h`` by Simpson's rule
+on the exact trajectory of ``phi``, with the forgetting folded into the weights:
+
+.. math::
+
+    W(h) = e^{-2 \lambda_0 h} W(0) + \frac{h}{6} \left( e^{-2 \lambda_0 h} \phi_0 \phi_0^T
+           + 4 e^{-\lambda_0 h} \phi_{h/2} \phi_{h/2}^T + \phi_h \phi_h^T \right),
+
+an error of O(h^5) per step (:func:`quadrature`, :meth:`Monitor.accumulate`).
 """
 
 from __future__ import annotations
+
+import math
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,6 +32,18 @@ from formation_keeper.core.linear import B
 from formation_keeper.core.parameter_set import objective
 
 FloatArray = NDArray[np.float64]
+
+
+def quadrature(lambda0: float, h: float) -> tuple[FloatArray, float]:
+    """
+    Simpson weights of ``phi`` at ``0, h/2, h`` and the decay ``exp(-2 lambda_0 h)`` of eq. 28.
+
+    The forgetting ``exp(-2 lambda_0 (h - s))`` is folded into the weights, so that
+    ``W(h) = decay W(0) + sum_j weights_j phi_j phi_j^T``.
+    """
+    decay = math.exp(-2.0 * lambda0 * h)
+    weights = np.array([decay, 4.0 * math.exp(-lambda0 * h), 1.0]) * (h / 6.0)
+    return weights, decay
 
 
 class Monitor:
@@ -37,6 +61,16 @@ class Monitor:
     def derivative(self, w: FloatArray, phi: FloatArray) -> FloatArray:
         """Right-hand side of eq. 28."""
         return -2.0 * self.lambda0 * w + np.outer(phi, phi)
+
+    def accumulate(self, phis: FloatArray, weights: FloatArray, decay: float) -> None:
+        """
+        Advance ``W`` in place over one step (eq. 28 by :func:`quadrature`'s Simpson rule).
+
+        ``phis`` holds ``phi`` at ``0, h/2, h`` as its three columns, one row per component.
+        """
+        w = self.w
+        w *= decay
+        w += (phis * weights) @ phis.T
 
     def blocks(self, w: FloatArray | None = None) -> tuple[FloatArray, FloatArray, float]:
         """``(W_12, W_22, tr W_11)`` of ``w`` (default: the current ``W``)."""

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 import math
-from typing import TYPE_CHECKING
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -24,13 +24,9 @@ from formation_keeper.core.geometry import (
     circle_intersection,
     cross2,
     error_dim,
-    nominal_geometry,
     NominalGeometry,
     sigma_min,
 )
-
-if TYPE_CHECKING:
-    from formation_keeper.core.config import SupervisorConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -331,27 +327,36 @@ def geometry_tolerance_radius(geometry: NominalGeometry, tolerance: float) -> fl
     return 2.0 * math.sqrt(2.0) * (target_move + tolerance)
 
 
-def build_parameter_set(cfg: 'SupervisorConfig') -> ParameterSet:
-    """Build P from a :class:`SupervisorConfig`; raise :class:`ConfigError` by parameter."""
-    geometry = nominal_geometry(np.array(cfg.nominal_neighbor_positions),
-                                np.array(cfg.desired_distances), cfg.target_side)
-    nominal = geometry.g_for_heading(cfg.nominal_heading)
-    m = error_dim(cfg.n)
-    if cfg.parameter_set == 'balls':
+def build_parameter_set(geometry: NominalGeometry, nominal_heading: float = 0.0,
+                        heading_uncertainty: float = math.pi,
+                        geometry_tolerance: float = 0.05, ball_margin: float = 0.5,
+                        mode: str = 'heading_cover', ball_centers: Sequence[float] = (),
+                        ball_radii: Sequence[float] = ()) -> ParameterSet:
+    """
+    Build P for a nominal geometry; raise :class:`ConfigError` naming the parameter at fault.
+
+    ``mode`` is ``heading_cover`` (balls on the circle of ``G_f R(phi)`` over
+    ``nominal_heading +- heading_uncertainty``, widened by ``geometry_tolerance`` and limited
+    by ``ball_margin``), ``balls`` (``ball_centers``, flat (n_e x 2) matrices row-major, with
+    ``ball_radii``) or ``unconstrained`` (the paper's "ignore singularity", for study only).
+    The arguments are named after the supervisor parameters they come from.
+    """
+    nominal = geometry.g_for_heading(nominal_heading)
+    m = error_dim(geometry.n)
+    if mode == 'balls':
         size = 2 * m
-        if not cfg.ball_radii:
+        if not ball_radii:
             raise ConfigError('ball_radii', 'parameter_set = balls needs at least one ball')
-        if len(cfg.ball_centers) != size * len(cfg.ball_radii):
+        if len(ball_centers) != size * len(ball_radii):
             raise ConfigError('ball_centers', f'expected {size} numbers per ball (an {m} x 2 '
-                              f'matrix, row-major) for {len(cfg.ball_radii)} balls, got '
-                              f'{len(cfg.ball_centers)}')
-        centers = np.array(cfg.ball_centers).reshape(len(cfg.ball_radii), m, 2)
-        balls = [Ball(c, float(r)) for c, r in zip(centers, cfg.ball_radii)]
+                              f'matrix, row-major) for {len(ball_radii)} balls, got '
+                              f'{len(ball_centers)}')
+        centers = np.array(ball_centers, dtype=float).reshape(len(ball_radii), m, 2)
+        balls = [Ball(c, float(r)) for c, r in zip(centers, ball_radii)]
         return ParameterSet(balls, balls[0].center, geometry=geometry)
-    tol = geometry_tolerance_radius(geometry, cfg.geometry_tolerance)
-    balls = heading_cover(geometry, cfg.nominal_heading, cfg.heading_uncertainty, tol,
-                          cfg.ball_margin)
-    return ParameterSet(balls, nominal, unconstrained=cfg.parameter_set == 'unconstrained',
+    tol = geometry_tolerance_radius(geometry, geometry_tolerance)
+    balls = heading_cover(geometry, nominal_heading, heading_uncertainty, tol, ball_margin)
+    return ParameterSet(balls, nominal, unconstrained=mode == 'unconstrained',
                         geometry=geometry)
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 import math
-from typing import Any, Callable, Protocol, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
@@ -20,19 +20,10 @@ from formation_keeper.core.config import ScenarioConfig, SupervisorConfig
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
 from formation_keeper.core.noise import NoiseModel
 from formation_keeper.core.scenario import Truth
-from formation_keeper.core.supervisor import Command, Supervisor
+from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Controller
 
 FloatArray = NDArray[np.float64]
-
-
-class Controller(Protocol):
-    """What the simulator needs of a controller (the supervisor and the baselines)."""
-
-    def add_range(self, link: int, t: float, value: float) -> str:
-        """Offer one range sample."""
-
-    def update(self, t: float, ranges: FloatArray | None = None) -> Command:
-        """One control tick."""
 
 
 @dataclass

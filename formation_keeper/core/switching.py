@@ -6,13 +6,16 @@ from the available text).
 ``X := W``, and ``P_X = argmin_{P in P} M(X, P)`` is computed. When ``tau`` reaches ``tau_D``:
 if ``M(X, P_X) < M(X, Ĝ)`` then ``Ĝ := P_X`` and ``tau := 0``, else ``tau := tau_D - tau_C`` and
 the logic samples again. Switches are therefore at least ``tau_D`` apart.
+
+The logic owns the estimate: ``g_hat`` and its (left) inverse ``g_pinv``, which C (eq. 27) and
+the gain schedule use, refreshed at each switch.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import numpy as np  # noqa: F401
+import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.core.parameter_set import objective, ParameterSet
@@ -30,7 +33,7 @@ class SwitchEvent:
 
 
 class DwellTimeSwitching:
-    """State ``(tau, Ĝ, X, P_X)`` of S and its advance in sampled time."""
+    """State ``(tau, Ĝ, X, P_X)`` of S and its advance in sampled time; ``Ĝ^+`` with ``Ĝ``."""
 
     def __init__(self, pset: ParameterSet, dwell_time: float, computation_time: float,
                  hysteresis: float = 0.0) -> None:
@@ -39,6 +42,7 @@ class DwellTimeSwitching:
         self.computation_time = computation_time
         self.hysteresis = hysteresis
         self.g_hat = pset.nominal.copy()
+        self.g_pinv = np.linalg.pinv(self.g_hat)
         self.tau = 0.0
         self._pending: tuple[FloatArray, float, float] | None = None
         self.switches = 0
@@ -77,6 +81,7 @@ class DwellTimeSwitching:
             self.decisions += 1
             if cand < (1.0 - self.hysteresis) * cur:
                 self.g_hat = p_x
+                self.g_pinv = np.linalg.pinv(p_x)
                 self.tau = 0.0
                 self.switches += 1
                 event = SwitchEvent(True, cand, cur)
@@ -88,6 +93,7 @@ class DwellTimeSwitching:
     def reset(self) -> None:
         """Return to the nominal estimate with the dwell timer at zero."""
         self.g_hat = self.pset.nominal.copy()
+        self.g_pinv = np.linalg.pinv(self.g_hat)
         self.tau = 0.0
         self._pending = None
 

@@ -35,12 +35,12 @@ from sensor_msgs.msg import Range
 from std_msgs.msg import ColorRGBA, Float64, Float64MultiArray, MultiArrayDimension
 from visualization_msgs.msg import Marker, MarkerArray
 
-from formation_keeper.core.supervisor import LinkStats, SupervisorState
+from formation_keeper.core.links import LinkStats
+from formation_keeper.core.supervisor import SupervisorState
+from formation_keeper.core.types import Status
 
 FloatArray = NDArray[np.float64]
 
-# Codes of the supervisor's status in the state array.
-STATUS_CODES: dict[str, int] = {'waiting': 0, 'ok': 1, 'stale': 2, 'time_reset': 3}
 
 # REP 117 classification of a range sample.
 VALID = 'valid'
@@ -177,7 +177,7 @@ def state_labels(names: Sequence[str], n_e: int) -> list[str]:
 
 def state_vector(state: SupervisorState) -> FloatArray:
     """A :class:`SupervisorState` as one flat float vector (order of :func:`state_labels`)."""
-    head = [state.t, float(STATUS_CODES.get(state.status, -1)), *state.velocity, *state.rate,
+    head = [state.t, float(Status.code_of(state.status)), *state.velocity, *state.rate,
             float(state.saturated)]
     mid = [state.monitor_signal, state.time_since_switch, float(state.switches)]
     links: list[float] = []
@@ -264,7 +264,7 @@ def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout
     command is saturated or a link's gated fraction exceeds ``gated_warn``, or when a link went
     stale and came back within the period (``stale_episode``); else OK.
     """
-    if state.status == 'stale':
+    if state.status == Status.STALE:
         stale = [n for n, age in zip(names, state.link_ages) if not age <= stale_timeout]
         return DiagnosticStatus.STALE, ('no range for more than '
                                         f'{stale_timeout:g} s from {", ".join(stale)}: '
@@ -272,12 +272,12 @@ def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout
     if command_fault:
         return DiagnosticStatus.ERROR, 'non-finite command replaced by zero'
     warnings = []
-    if state.status == 'waiting':
+    if state.status == Status.WAITING:
         missing = [n for n, s in zip(names, state.links) if not math.isfinite(s.held)]
         warnings.append('waiting for the first range from ' + ', '.join(missing or names))
     if stale_episode:
         warnings.append('a link went stale (zero command) during the last period')
-    if time_reset or state.status == 'time_reset':
+    if time_reset or state.status == Status.TIME_RESET:
         warnings.append('time went backwards: state reset')
     if state.saturated:
         warnings.append('command saturated at max_speed')

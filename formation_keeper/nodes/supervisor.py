@@ -47,7 +47,6 @@ from sensor_msgs.msg import Range
 from std_msgs.msg import Float64MultiArray, String
 import yaml
 
-from formation_keeper.analysis.replay import encode_inputs
 from formation_keeper.core.config import (
     BOOL,
     DOUBLE,
@@ -56,7 +55,10 @@ from formation_keeper.core.config import (
     SUPERVISOR_PARAMETERS,
     SupervisorConfig,
 )
-from formation_keeper.core.supervisor import LinkStats, OK, STALE, Supervisor, TIME_RESET, WAITING
+from formation_keeper.core.inputlog import encode_inputs
+from formation_keeper.core.links import LinkStats
+from formation_keeper.core.supervisor import Supervisor
+from formation_keeper.core.types import Status
 from formation_keeper.nodes import conversions as conv
 from formation_keeper.nodes.params import (
     declare_node_parameters,
@@ -127,7 +129,7 @@ class SupervisorNode(Node):
         n = self.config.n
         self._future_stamps = [0] * n
         self._invalid_kinds: list[Counter[str]] = [Counter() for _ in range(n)]
-        self._status = WAITING
+        self._status = Status.WAITING
         self._status_since = self._now()
         self._command_faults = 0
         self._fault_in_period = False
@@ -311,23 +313,23 @@ class SupervisorNode(Node):
         if status == previous:
             return
         log = self.get_logger()
-        if status == TIME_RESET:
+        if status == Status.TIME_RESET:
             self._reset_in_period = True
             log.warning(f'time went backwards (now {t:.3f} s): supervisor state reset '
                         f'(reset {self.supervisor.time_resets})')
-        elif status == STALE:
+        elif status == Status.STALE:
             self._stale_in_period = True
             ages = self.supervisor.snapshot(t).link_ages
             stale = [f'{n} ({age:.2f} s)' for n, age in zip(self.names, ages)
                      if not age <= self.config.stale_timeout]
             log.warning(f'no range for more than {self.config.stale_timeout:g} s from '
                         f'{", ".join(stale)}: commanding zero, integrators frozen')
-        elif status == OK and previous == STALE:
+        elif status == Status.OK and previous == Status.STALE:
             log.info(f'all links delivering again after {t - self._status_since:.2f} s: '
                      'resuming')
-        elif status == OK:
+        elif status == Status.OK:
             log.info('all links delivering: control running')
-        elif status == WAITING and previous == TIME_RESET:
+        elif status == Status.WAITING and previous == Status.TIME_RESET:
             log.info('waiting for every link to deliver after the reset')
         self._status = status
         self._status_since = t
@@ -341,7 +343,7 @@ class SupervisorNode(Node):
         level, message = conv.supervisor_level(
             state, self.names, self.config.stale_timeout, gated, GATED_WARN_FRACTION,
             self._reset_in_period, self._fault_in_period,
-            self._stale_in_period and state.status != STALE)
+            self._stale_in_period and state.status != Status.STALE)
         self._stale_in_period = False
         self._reset_in_period = False
         self._fault_in_period = False
