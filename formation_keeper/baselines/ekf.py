@@ -85,7 +85,7 @@ RMS on the sweep and a median convergence time of 10.9 s instead of 9.2 s.
 
 **Measured** (:data:`DEFAULT_TUNING`). ``config/default.yaml`` (5 cm noise, 50 Hz, 8 m start),
 seeds 1-3 and six headings: converged after 5.8-6.2 s with a steady RMS of 0.29-0.40 cm (the
-supervisor: 12.1-31.0 s, 0.39-0.77 cm); noise-free 6.1 s. The 100-trial sweep of ``sweep.py``
+supervisor: 12.1-31.0 s, 0.39-0.77 cm); noise-free 6.1 s. The 100-trial sweep of ``sweep/``
 (all five dimensions varied, seed 0): 100 % success, median convergence 9.2 s (p95 18.1 s;
 the oracle 8.7 s, median per-trial ratio 1.04), median steady RMS 0.30 cm (p95 0.72 cm); the
 supervisor on the same trials 99 %, 18.9 s, 0.49 cm. Beyond the sweep: 5 % NLOS outliers of

@@ -1,0 +1,67 @@
+"""
+The ``sweep`` sub-command: its options, and ``formation-keeper sweep`` run alone.
+
+``formation-keeper sweep CONFIG --trials N`` (also ``python -m formation_keeper.sweep CONFIG
+--trials N``) runs :func:`~formation_keeper.sweep.execution.run_sweep`, writes the output
+directory (:func:`~formation_keeper.sweep.output.write_sweep`) and prints ``summary.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any, Callable, Sequence
+
+from formation_keeper.core.metrics import DEFAULT_THRESHOLD
+from formation_keeper.sweep.execution import run_sweep
+from formation_keeper.sweep.output import write_sweep
+from formation_keeper.sweep.targets import SUCCESS_RMS_BOUND
+from formation_keeper.sweep.trials import CONTROLLER_NAMES, DEFAULT_DURATION, VARY_KEYS
+
+
+def cmd_sweep(args: argparse.Namespace) -> int:
+    """The ``sweep`` sub-command."""
+    table = run_sweep(args.config, args.trials, vary=args.vary,
+                      controllers=args.controllers, jobs=args.jobs, seed=args.seed,
+                      duration=args.duration, scheduler_address=args.scheduler,
+                      progress=not args.no_progress, threshold=args.threshold,
+                      rms_bound=args.rms_bound)
+    files = write_sweep(table, args.out)
+    print(table.markdown())
+    print('wrote ' + ', '.join(str(f) for f in files))
+    return 0
+
+
+def register(subparsers: Any, func: Callable[[argparse.Namespace], int] = cmd_sweep) -> None:
+    """Add ``sweep CONFIG --trials N ...`` to the ``formation-keeper`` sub-commands."""
+    p = subparsers.add_parser('sweep', help='randomised trials of every controller: table, '
+                              'summary, plots')
+    p.add_argument('config', help='scenario parameters file (neighbor_sim + supervisor)')
+    p.add_argument('--trials', type=int, required=True, help='number of random scenarios')
+    p.add_argument('--vary', default=','.join(VARY_KEYS),
+                   help='what to randomise, comma-separated: ' + ','.join(VARY_KEYS)
+                   + ' (default all; "none" for nothing)')
+    p.add_argument('--controllers', nargs='+', default=[','.join(CONTROLLER_NAMES)],
+                   help='controllers to run (space- or comma-separated): '
+                   + ', '.join(CONTROLLER_NAMES) + ' (default all)')
+    p.add_argument('--jobs', type=int, default=None,
+                   help='local worker processes (default: the number of CPUs)')
+    p.add_argument('--out', default='sweep', help='output directory (./sweep)')
+    p.add_argument('--seed', type=int, default=0, help='seed of the draws (0)')
+    p.add_argument('--duration', type=float, default=DEFAULT_DURATION,
+                   help=f'simulated seconds per run ({DEFAULT_DURATION:g})')
+    p.add_argument('--threshold', type=float, default=DEFAULT_THRESHOLD,
+                   help=f'convergence threshold on the range-error norm, m '
+                   f'({DEFAULT_THRESHOLD:g})')
+    p.add_argument('--rms-bound', type=float, default=SUCCESS_RMS_BOUND,
+                   help=f'largest steady RMS of a success, m ({SUCCESS_RMS_BOUND:g})')
+    p.add_argument('--scheduler', default=None, metavar='ADDRESS',
+                   help='run the trials on the Dask scheduler at ADDRESS (tcp://host:port)')
+    p.add_argument('--no-progress', action='store_true', help='no progress bar')
+    p.set_defaults(func=func)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run ``sweep`` alone (``python -m formation_keeper.sweep``), as the CLI does."""
+    from formation_keeper.cli import main as cli_main
+    return cli_main(['sweep', *(sys.argv[1:] if argv is None else argv)])

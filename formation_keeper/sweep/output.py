@@ -1,0 +1,35 @@
+"""
+A sweep's output directory: the table, the summary, the JSON and the plots, written together.
+
+``sweep.csv`` (one row per trial and controller: the scenario parameters, every metric of
+``simulate``, ``success``, ``first_reach_time_s``, ``wall_time_s``), ``sweep.parquet`` (if
+pyarrow is installed), ``summary.md``, ``sweep.json`` (the options, the summary and the
+targets) and the plots ``success_rate.png``, ``convergence_time.png``, ``steady_rms.png`` and
+``success_by_parameter.png``.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from formation_keeper.sweep.plots import write_plots
+from formation_keeper.sweep.table import SweepTable
+
+
+def write_sweep(table: SweepTable, out: str | Path) -> list[Path]:
+    """Write sweep.csv, sweep.parquet (if pyarrow), summary.md, sweep.json and the plots."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = [table.write_csv(out / 'sweep.csv')]
+    parquet = table.write_parquet(out / 'sweep.parquet')
+    if parquet is not None:
+        files.append(parquet)
+    (out / 'summary.md').write_text(table.markdown())
+    files.append(out / 'summary.md')
+    meta = {**table.meta, 'summary': table.summary(),
+            'requirements': [list(r) for r in table.requirements()]}
+    (out / 'sweep.json').write_text(json.dumps(meta, indent=2, default=str) + '\n')
+    files.append(out / 'sweep.json')
+    files += write_plots(table, out)
+    return files

@@ -1,0 +1,251 @@
+"""
+The sweep table and its statistics: per-controller summary, targets, breakdown, summary.md.
+
+:class:`SweepTable` holds one row per (trial, controller) (the columns of
+:mod:`formation_keeper.sweep.columns`) and what produced them. It computes the per-controller
+summary (success and convergence rates, convergence times, steady RMS), the supervisor's
+targets, the success rate by quartile of each varied parameter, and the text of
+``summary.md``; it reads and writes ``sweep.csv`` and writes ``sweep.parquet``.
+:func:`wilson_interval` gives the 95 % interval of a success rate.
+"""
+
+from __future__ import annotations
+
+import csv
+from dataclasses import dataclass, field
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from formation_keeper.sweep.columns import COLUMNS
+from formation_keeper.sweep.targets import SETTLED_FRACTION
+
+FloatArray = NDArray[np.float64]
+
+
+@dataclass
+class SweepTable:
+    """One row per (trial, controller), plus what produced them."""
+
+    rows: list[dict[str, Any]]
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    def controllers(self) -> list[str]:
+        """Controllers in the table, in the order they were asked for."""
+        asked = list(self.meta.get('controllers', ()))
+        seen = {r['controller'] for r in self.rows}
+        return [c for c in asked if c in seen] + sorted(seen - set(asked))
+
+    def column(self, name: str, controller: str | None = None) -> list[Any]:
+        """The values of one column (of one controller's rows), in trial order."""
+        return [r.get(name) for r in self.rows
+                if controller is None or r['controller'] == controller]
+
+    def numeric(self, name: str, controller: str | None = None) -> FloatArray:
+        """A numeric column as floats (None -> NaN)."""
+        return np.array([math.nan if v is None or v == '' else float(v)
+                         for v in self.column(name, controller)], dtype=float)
+
+    def summary(self) -> list[dict[str, Any]]:
+        """Per controller: trials, success and convergence rates, convergence times, RMS."""
+        out = []
+        for c in self.controllers():
+            success = np.array([bool(v) for v in self.column('success', c)])
+            conv = self.numeric('convergence_time_s', c)
+            censored = np.where(np.isnan(conv), math.inf, conv)
+            rms = self.numeric('steady_rms_range_error_m', c)
+            finite = conv[~np.isnan(conv)]
+            reach = self.numeric('first_reach_time_s', c)
+            out.append({
+                'controller': c, 'trials': int(success.size),
+                'success_rate': float(success.mean()) if success.size else math.nan,
+                'converged_rate': float(np.mean(~np.isnan(conv))) if conv.size else math.nan,
+                'median_convergence_s': _median(finite),
+                'p95_convergence_s': _percentile(finite, 95),
+                'median_convergence_all_s': _median(censored),
+                'median_first_reach_s': _median(reach[~np.isnan(reach)]),
+                'median_steady_rms_m': _median(rms[~np.isnan(rms)]),
+                'p95_steady_rms_m': _percentile(rms[~np.isnan(rms)], 95),
+                'errors': int(sum(1 for v in self.column('error', c) if v))})
+        return out
+
+    def paired_ratio(self, numerator: str, denominator: str) -> float:
+        """Median over trials of conv. time ratio (non-converged = inf; NaN if none)."""
+        a = self._by_trial(numerator)
+        b = self._by_trial(denominator)
+        ratios = [a[t] / b[t] for t in a if t in b and math.isfinite(b[t]) and b[t] > 0.0]
+        return _median(np.array(ratios)) if ratios else math.nan
+
+    def _by_trial(self, controller: str) -> dict[int, float]:
+        return {int(r['trial']): (math.inf if r.get('convergence_time_s') is None
+                                  else float(r['convergence_time_s']))
+                for r in self.rows if r['controller'] == controller}
+
+    def requirements(self) -> list[tuple[str, str, bool | None]]:
+        """The supervisor's targets: (what, measured, met) -- None where not measurable."""
+        summary = {s['controller']: s for s in self.summary()}
+        out: list[tuple[str, str, bool | None]] = []
+        sup = summary.get('supervisor')
+        if sup is None:
+            return out
+        out.append(('supervisor success rate >= 99 %', f'{100 * sup["success_rate"]:.1f} %',
+                    sup['success_rate'] >= 0.99))
+        orc = summary.get('oracle')
+        if orc is not None:
+            ratio = sup['median_convergence_all_s'] / orc['median_convergence_all_s']
+            out.append(("supervisor median convergence <= 3x the oracle's",
+                        f'{sup["median_convergence_all_s"]:.2f} s vs '
+                        f'{orc["median_convergence_all_s"]:.2f} s: {ratio:.2f}x '
+                        f'(paired median {self.paired_ratio("supervisor", "oracle"):.2f}x)',
+                        bool(ratio <= 3.0)))
+        es = summary.get('extremum_seeking')
+        if es is not None:
+            ratio = es['median_convergence_all_s'] / sup['median_convergence_all_s']
+            paired = self.paired_ratio('extremum_seeking', 'supervisor')
+            out.append(('supervisor >= 10x faster than extremum seeking (medians)',
+                        f'{es["median_convergence_all_s"]:.2f} s vs '
+                        f'{sup["median_convergence_all_s"]:.2f} s: {ratio:.2f}x '
+                        f'(paired median {paired:.2f}x)',
+                        bool(ratio >= 10.0)))
+        return out
+
+    def breakdown(self, bins: int = 4) -> list[dict[str, Any]]:
+        """Success rate per controller in quantile bins of every varied parameter."""
+        columns = {'heading': 'heading_rad', 'noise': 'noise_std_m',
+                   'start': 'start_distance_m', 'formation': 'g_condition', 'rate': 'rate_hz'}
+        out = []
+        for key in self.meta.get('vary', ()):
+            col = columns[key]
+            values = self.numeric(col)
+            if values.size == 0 or np.all(values == values[0]):
+                continue
+            edges = np.quantile(values, np.linspace(0.0, 1.0, bins + 1))
+            for lo, hi in zip(edges[:-1], edges[1:]):
+                entry: dict[str, Any] = {'parameter': col, 'low': float(lo), 'high': float(hi)}
+                for c in self.controllers():
+                    v = self.numeric(col, c)
+                    s = np.array([bool(x) for x in self.column('success', c)])
+                    inside = (v >= lo) & ((v <= hi) if hi == edges[-1] else (v < hi))
+                    entry[c] = float(s[inside].mean()) if inside.any() else math.nan
+                out.append(entry)
+        return out
+
+    def markdown(self) -> str:
+        """summary.md: the per-controller table, the targets and the breakdown."""
+        meta = self.meta
+        lines = [f'# Sweep of {meta.get("config", "?")}', '',
+                 f'{meta.get("trials", "?")} trials, seed {meta.get("seed", "?")}, varied: '
+                 f'{", ".join(meta.get("vary", ())) or "nothing"}; {meta.get("duration", "?")} s '
+                 f'per run; threshold {meta.get("threshold", "?")} m; success = converged, '
+                 f'inside the threshold for at least the last {100 * SETTLED_FRACTION:.0f} % '
+                 f'of the run, and steady RMS <= {meta.get("rms_bound", "?")} m; '
+                 f'{meta.get("wall_time_s", 0.0):.0f} s wall on {meta.get("workers", "?")}.', '',
+                 '| controller | trials | success | converged | median conv. (s) | '
+                 'p95 conv. (s) | median conv., all (s) | median first reach (s) | '
+                 'median steady RMS (m) | p95 steady RMS (m) | errors |',
+                 '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |']
+        for s in self.summary():
+            lines.append(
+                f'| {s["controller"]} | {s["trials"]} | {100 * s["success_rate"]:.1f} % | '
+                f'{100 * s["converged_rate"]:.1f} % | {_fmt(s["median_convergence_s"])} | '
+                f'{_fmt(s["p95_convergence_s"])} | {_fmt(s["median_convergence_all_s"])} | '
+                f'{_fmt(s["median_first_reach_s"])} | '
+                f'{_fmt(s["median_steady_rms_m"], 4)} | {_fmt(s["p95_steady_rms_m"], 4)} | '
+                f'{s["errors"]} |')
+        lines += ['', 'Convergence time: when the error enters the threshold for good; median '
+                  'and p95 of the converged runs, and "all" counting a run that never converged '
+                  'as infinitely slow. First reach: when the error first enters the threshold '
+                  '(median over the runs that reach it).', '']
+        req = self.requirements()
+        if req:
+            lines += ['| target | measured | met |', '| --- | --- | --- |']
+            for what, measured, met in req:
+                lines.append(f'| {what} | {measured} | '
+                             f'{"n/a" if met is None else ("yes" if met else "NO")} |')
+            lines.append('')
+        rows = self.breakdown()
+        if rows:
+            names = self.controllers()
+            lines += ['Success rate by quartile of each varied parameter:', '',
+                      '| parameter | range | ' + ' | '.join(names) + ' |',
+                      '| --- | --- | ' + ' | '.join('---' for _ in names) + ' |']
+            for r in rows:
+                lines.append(f'| {r["parameter"]} | [{r["low"]:.3g}, {r["high"]:.3g}] | '
+                             + ' | '.join(f'{100 * r[c]:.1f} %' for c in names) + ' |')
+            lines.append('')
+        return '\n'.join(lines)
+
+    def write_csv(self, path: Path) -> Path:
+        """Write the rows to ``path`` (CSV, the columns of :data:`COLUMNS`)."""
+        with path.open('w', newline='') as f:
+            writer = csv.DictWriter(f, fieldnames=list(COLUMNS), extrasaction='ignore')
+            writer.writeheader()
+            for r in self.rows:
+                writer.writerow({k: ('' if r.get(k) is None else r.get(k)) for k in COLUMNS})
+        return path
+
+    def write_parquet(self, path: Path) -> Path | None:
+        """Write the rows to ``path`` if pyarrow is importable (else return None)."""
+        try:
+            import pyarrow as pa
+            import pyarrow.parquet as pq
+        except ImportError:
+            return None
+        data = {k: [r.get(k) for r in self.rows] for k in COLUMNS}
+        for k in ('convergence_time_s', 'first_reach_time_s', 'steady_rms_range_error_m',
+                  'wall_time_s'):
+            data[k] = [None if v is None else float(v) for v in data[k]]
+        pq.write_table(pa.table(data), path)
+        return path
+
+    @classmethod
+    def read_csv(cls, path: Path, meta: dict[str, Any] | None = None) -> 'SweepTable':
+        """Read a ``sweep.csv`` back (numbers as floats, booleans as bools, '' as None)."""
+        rows = []
+        with Path(path).open(newline='') as f:
+            for raw in csv.DictReader(f):
+                row: dict[str, Any] = {}
+                for k, v in raw.items():
+                    row[k] = _parse(k, v)
+                rows.append(row)
+        return cls(rows, dict(meta or {}))
+
+
+def _parse(key: str, value: str) -> Any:
+    if key in ('controller', 'shape', 'target', 'desired_distances', 'error'):
+        return value
+    if value == '':
+        return None
+    if value in ('True', 'False'):
+        return value == 'True'
+    number = float(value)
+    return int(number) if key in ('trial', 'seed', 'switches', 'gated_samples') else number
+
+
+def _median(values: FloatArray) -> float:
+    return float(np.median(values)) if values.size else math.nan
+
+
+def _percentile(values: FloatArray, q: float) -> float:
+    return float(np.percentile(values, q)) if values.size else math.nan
+
+
+def _fmt(value: float, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return '-'
+    if math.isinf(value):
+        return 'inf'
+    return f'{value:.{digits}f}'
+
+
+def wilson_interval(p: float, n: int, z: float = 1.96) -> tuple[float, float]:
+    """The Wilson score interval of a success rate ``p`` over ``n`` trials (95 % for 1.96)."""
+    if n == 0:
+        return 0.0, 1.0
+    denom = 1 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
