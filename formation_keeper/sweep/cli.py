@@ -9,10 +9,10 @@ directory (:func:`~formation_keeper.sweep.output.write_sweep`) and prints ``summ
 from __future__ import annotations
 
 import argparse
-import sys
 from typing import Any, Callable, Sequence
 
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
+from formation_keeper.entry import run_subcommand
 from formation_keeper.sweep.execution import run_sweep
 from formation_keeper.sweep.output import write_sweep
 from formation_keeper.sweep.targets import SUCCESS_RMS_BOUND
@@ -63,5 +63,4 @@ def register(subparsers: Any, func: Callable[[argparse.Namespace], int] = cmd_sw
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run ``sweep`` alone (``python -m formation_keeper.sweep``), as the CLI does."""
-    from formation_keeper.cli import main as cli_main
-    return cli_main(['sweep', *(sys.argv[1:] if argv is None else argv)])
+    return run_subcommand('sweep', register, argv)
