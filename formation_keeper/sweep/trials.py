@@ -40,11 +40,13 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_keeper.baselines import CONTROLLERS, make_controller
 from formation_keeper.core.config import ScenarioConfig, ScenarioFile, SupervisorConfig
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.geometry import least_squares_target, rotation
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
 from formation_keeper.core.scenario import formation_scenario
+from formation_keeper.core.simulate import simulate
 from formation_keeper.sweep.columns import METRIC_COLUMNS
 from formation_keeper.sweep.targets import SETTLED_FRACTION, SUCCESS_RMS_BOUND
 
@@ -52,8 +54,9 @@ FloatArray = NDArray[np.float64]
 
 #: What ``--vary`` may name, in the order the values are drawn.
 VARY_KEYS = ('heading', 'noise', 'start', 'formation', 'rate')
-#: Controllers a sweep may run (factories in :data:`formation_keeper.baselines.CONTROLLERS`).
-CONTROLLER_NAMES = ('supervisor', 'oracle', 'extremum_seeking', 'ekf')
+#: Controllers a sweep may run, in the order it runs and reports them: the names of the
+#: registry :data:`formation_keeper.baselines.CONTROLLERS`, in its order.
+CONTROLLER_NAMES = tuple(CONTROLLERS)
 #: Simulated seconds per run.
 DEFAULT_DURATION = 120.0
 #: Ranges of the varied parameters.
@@ -240,9 +243,6 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
 
 def run_trial(trial: Trial) -> list[dict[str, Any]]:
     """Run every controller of ``trial`` on its scenario; one row per controller."""
-    from formation_keeper.baselines import make_controller
-    from formation_keeper.core.simulate import simulate
-
     params = trial.parameters()
     rows = []
     try:
