@@ -15,13 +15,13 @@ import csv
 from dataclasses import dataclass, field
 import math
 from pathlib import Path
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.sweep.columns import COLUMNS
-from formation_keeper.sweep.targets import SETTLED_FRACTION
+from formation_keeper.sweep.targets import SETTLED_FRACTION, Target, TARGETS
 
 FloatArray = NDArray[np.float64]
 
@@ -84,32 +84,31 @@ class SweepTable:
                                   else float(r['convergence_time_s']))
                 for r in self.rows if r['controller'] == controller}
 
-    def requirements(self) -> list[tuple[str, str, bool | None]]:
-        """The supervisor's targets: (what, measured, met) -- None where not measurable."""
+    def requirements(self, targets: Sequence[Target] = TARGETS
+                     ) -> list[tuple[str, str, bool | None]]:
+        """
+        The acceptance targets (:data:`~formation_keeper.sweep.targets.TARGETS`).
+
+        One ``(what, measured, met)`` per target whose controllers are all in the table, in the
+        order of ``targets``.
+        """
         summary = {s['controller']: s for s in self.summary()}
         out: list[tuple[str, str, bool | None]] = []
-        sup = summary.get('supervisor')
-        if sup is None:
-            return out
-        out.append(('supervisor success rate >= 99 %', f'{100 * sup["success_rate"]:.1f} %',
-                    sup['success_rate'] >= 0.99))
-        orc = summary.get('oracle')
-        if orc is not None:
-            ratio = sup['median_convergence_all_s'] / orc['median_convergence_all_s']
-            out.append(("supervisor median convergence <= 3x the oracle's",
-                        f'{sup["median_convergence_all_s"]:.2f} s vs '
-                        f'{orc["median_convergence_all_s"]:.2f} s: {ratio:.2f}x '
-                        f'(paired median {self.paired_ratio("supervisor", "oracle"):.2f}x)',
-                        bool(ratio <= 3.0)))
-        es = summary.get('extremum_seeking')
-        if es is not None:
-            ratio = es['median_convergence_all_s'] / sup['median_convergence_all_s']
-            paired = self.paired_ratio('extremum_seeking', 'supervisor')
-            out.append(('supervisor >= 10x faster than extremum seeking (medians)',
-                        f'{es["median_convergence_all_s"]:.2f} s vs '
-                        f'{sup["median_convergence_all_s"]:.2f} s: {ratio:.2f}x '
-                        f'(paired median {paired:.2f}x)',
-                        bool(ratio >= 10.0)))
+        for target in targets:
+            if target.controller not in summary or (target.versus is not None
+                                                    and target.versus not in summary):
+                continue
+            value = summary[target.controller][target.metric]
+            if target.versus is None:
+                out.append((target.description, _quantity(value, target.unit),
+                            target.met(value)))
+                continue
+            other = summary[target.versus][target.metric]
+            ratio = value / other
+            paired = self.paired_ratio(target.controller, target.versus)
+            out.append((target.description,
+                        f'{_quantity(value, target.unit)} vs {_quantity(other, target.unit)}: '
+                        f'{ratio:.2f}x (paired median {paired:.2f}x)', target.met(ratio)))
         return out
 
     def breakdown(self, bins: int = 4) -> list[dict[str, Any]]:
@@ -231,6 +230,11 @@ def _median(values: FloatArray) -> float:
 
 def _percentile(values: FloatArray, q: float) -> float:
     return float(np.percentile(values, q)) if values.size else math.nan
+
+
+def _quantity(value: float, unit: str) -> str:
+    """A target's figure as measured: a fraction in per cent (``unit`` '%'), else with its unit."""
+    return f'{100 * value:.1f} %' if unit == '%' else f'{value:.2f} {unit}'
 
 
 def _fmt(value: float, digits: int = 2) -> str:
