@@ -10,7 +10,6 @@ targets) and the plots ``success_rate.png``, ``convergence_time.png``, ``steady_
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 from formation_keeper.sweep.plots import write_plots
@@ -27,9 +26,7 @@ def write_sweep(table: SweepTable, out: str | Path) -> list[Path]:
         files.append(parquet)
     (out / 'summary.md').write_text(table.markdown())
     files.append(out / 'summary.md')
-    meta = {**table.meta, 'summary': table.summary(),
-            'requirements': [list(r) for r in table.requirements()]}
-    (out / 'sweep.json').write_text(json.dumps(meta, indent=2, default=str) + '\n')
+    (out / 'sweep.json').write_text(table.summary_json())
     files.append(out / 'sweep.json')
     files += write_plots(table, out)
     return files

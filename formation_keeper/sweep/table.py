@@ -3,9 +3,10 @@ The sweep table and its statistics: per-controller summary, targets, breakdown, 
 
 :class:`SweepTable` holds one row per (trial, controller) (the columns of
 :mod:`formation_keeper.sweep.columns`) and what produced them. It computes the per-controller
-summary (success and convergence rates, convergence times, steady RMS), the supervisor's
-targets, the success rate by quartile of each varied parameter, and the text of
-``summary.md``; it reads and writes ``sweep.csv`` and writes ``sweep.parquet``.
+summary (success and convergence rates, convergence times, steady RMS), the acceptance
+targets of :mod:`formation_keeper.sweep.targets`, the success rate by quartile of each varied
+parameter, and the text of ``summary.md`` and ``sweep.json``; it reads and writes ``sweep.csv``
+and writes ``sweep.parquet``.
 :func:`wilson_interval` gives the 95 % interval of a success rate.
 """
 
@@ -13,6 +14,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass, field
+import json
 import math
 from pathlib import Path
 from typing import Any, Sequence
@@ -176,6 +178,12 @@ class SweepTable:
                              + ' | '.join(f'{100 * r[c]:.1f} %' for c in names) + ' |')
             lines.append('')
         return '\n'.join(lines)
+
+    def summary_json(self) -> str:
+        """sweep.json: what produced the table, the per-controller summary and the targets."""
+        meta = {**self.meta, 'summary': self.summary(),
+                'requirements': [list(r) for r in self.requirements()]}
+        return json.dumps(meta, indent=2, default=str) + '\n'
 
     def write_csv(self, path: Path) -> Path:
         """Write the rows to ``path`` (CSV, the columns of :data:`COLUMNS`)."""
