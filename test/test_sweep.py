@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import math
 from pathlib import Path
+import subprocess
+import sys
 
 import pytest
 
@@ -143,3 +146,44 @@ def test_summary_statistics_and_targets() -> None:
     assert met["supervisor median convergence <= 3x the oracle's"] is True
     assert table.paired_ratio('supervisor', 'oracle') == pytest.approx(11.5 / 4.0)
     assert 'noise_std_m' in table.markdown()
+
+
+# The modules of formation_keeper/sweep, each importing only modules before it.
+SWEEP_LAYERS = ('columns', 'targets', 'trials', 'table', 'execution', 'plots', 'output', 'cli',
+                '__main__', '__init__')
+
+
+def _imported_modules(tree: ast.Module) -> set[str]:
+    """Every module an ``import`` anywhere in ``tree`` may load (nested, TYPE_CHECKING too)."""
+    found: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            found.update(alias.name for alias in node.names)
+        elif isinstance(node, ast.ImportFrom):
+            base = node.module or ''
+            if node.level:
+                base = '.'.join(['formation_keeper', 'sweep'][:3 - node.level] + [base]).strip('.')
+            found.add(base)
+            found.update(f'{base}.{alias.name}' for alias in node.names)
+    return found
+
+
+def test_sweep_modules_import_one_way_and_never_the_cli() -> None:
+    """No cycle inside the package, no import of formation_keeper.cli, nor of the package."""
+    package = Path(sweep.__file__).parent
+    trees = {p.stem: ast.parse(p.read_text()) for p in package.glob('*.py')}
+    assert set(trees) == set(SWEEP_LAYERS)
+    for name, tree in trees.items():
+        imported = _imported_modules(tree)
+        assert not {m for m in imported if m == 'formation_keeper.cli'
+                    or m.startswith('formation_keeper.cli.')}, name
+        inner = {m.split('.')[2] for m in imported
+                 if m.startswith('formation_keeper.sweep.') and m.split('.')[2] in trees}
+        earlier = set(SWEEP_LAYERS[:SWEEP_LAYERS.index(name)])
+        assert inner <= earlier, f'{name} imports {sorted(inner - earlier)}'
+        if name != '__init__':
+            assert 'formation_keeper.sweep' not in imported, name
+    proc = subprocess.run([sys.executable, '-c', 'import sys, formation_keeper.sweep; '
+                           'print("formation_keeper.cli" in sys.modules)'],
+                          capture_output=True, text=True, timeout=60, check=True)
+    assert proc.stdout.strip() == 'False'
