@@ -3,15 +3,17 @@ Randomised trials around a scenario: every controller on the same draws, a table
 
 ``formation-keeper sweep CONFIG --trials N`` draws ``N`` scenarios around the one in ``CONFIG``
 and runs each controller (``supervisor``, ``oracle``, ``extremum_seeking``, ``ekf``;
-:mod:`formation_keeper.baselines`) on every one of them. One job per module:
+:mod:`formation_keeper.baselines`) on every one of them. One job per module, each importing
+only modules above it:
 
 ==============  ===============================================================================
+``columns``     the columns of the table
+``targets``     the acceptance targets, as data: a successful run, the supervisor's targets
 ``trials``      the scenario draws (:class:`BaseScenario`, :class:`Trial`, :func:`make_trials`)
                 and the runs of one trial (:func:`run_trial`)
+``table``       :class:`SweepTable`: statistics, targets, ``summary.md`` and ``sweep.json``
+                text, CSV and Parquet
 ``execution``   local processes or a Dask cluster, the progress bar (:func:`run_sweep`)
-``columns``     the columns of the table
-``targets``     the acceptance targets, as data
-``table``       :class:`SweepTable`: statistics, summary, targets, CSV and Parquet
 ``plots``       the plots (matplotlib imported when they are drawn)
 ``output``      the output directory (:func:`write_sweep`)
 ``cli``         the ``sweep`` sub-command (:func:`register`, :func:`main`)
