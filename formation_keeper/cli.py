@@ -15,6 +15,7 @@ import sys
 import time
 from typing import Any, Callable, Sequence
 
+from formation_keeper import launcher
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.entry import EXIT_USER_ERROR, run_entry
 
@@ -133,12 +134,7 @@ def parameter_table(specs: Sequence[Any]) -> str:
 
 def cmd_launch(args: argparse.Namespace) -> int:
     """Start neighbor_sim, supervisor and recorder as ROS 2 processes (see launcher.py)."""
-    from formation_keeper.launcher import run_launch
-    if args.duration is not None and not args.duration > 0:
-        raise FormationKeeperError(f'--duration must be positive, got {args.duration}')
-    return run_launch(args.config, duration=args.duration, bag_dir=args.bag,
-                      record=not args.no_record, time_scale=args.time_scale,
-                      domain_id=args.domain_id)
+    return launcher.run_from_args(args)
 
 
 def cmd_salvage(args: argparse.Namespace) -> int:
@@ -224,17 +220,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')
-    p.add_argument('config', nargs='?', default=None,
-                   help='scenario parameters file (default: the installed config/default.yaml)')
-    p.add_argument('--duration', type=float, default=None,
-                   help='stop after this many seconds (default: run until Ctrl-C)')
-    p.add_argument('--bag', default=None, help='bag directory to record (default: a new '
-                   'timestamped directory under ./bags)')
-    p.add_argument('--no-record', action='store_true', help='do not start the recorder')
-    p.add_argument('--time-scale', type=float, default=1.0,
-                   help='simulated seconds per wall second (publishes /clock if != 1)')
-    p.add_argument('--domain-id', type=int, default=None,
-                   help='ROS_DOMAIN_ID for the nodes (default: a private one)')
+    launcher.add_arguments(p)
     p.set_defaults(func=cmd_launch)
 
     p = sub.add_parser('salvage', help='repair a bag left by a killed recorder')

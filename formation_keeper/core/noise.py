@@ -1,5 +1,5 @@
 """
-Range noise models for the simulator (ROS_AND_BAGS.md, "UWB ranging").
+Range noise models for the simulator: the kinds of error UWB ranging shows.
 
 A measured range is ``y = ||x_i - x_0|| + bias_i + gauss + uniform + outlier`` or lost:
 

@@ -1,7 +1,7 @@
 """
 Messages to arrays and back: the one module that knows both ROS messages and the core's types.
 
-Conventions (ROS_AND_BAGS.md):
+Conventions (REP 103, REP 105, REP 117):
 
 * Times are float seconds of the node's clock; stamps are ``builtin_interfaces/Time``.
 * ``sensor_msgs/Range`` follows REP 117: ``-Inf`` = closer than ``min_range``, ``+Inf`` = no

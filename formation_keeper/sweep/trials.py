@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 from formation_keeper.baselines import CONTROLLERS, make_controller
 from formation_keeper.core.config import ScenarioConfig, ScenarioFile, SupervisorConfig
 from formation_keeper.core.errors import FormationKeeperError
-from formation_keeper.core.geometry import least_squares_target, rotation
+from formation_keeper.core.geometry import g_matrix, least_squares_target, rotation
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
 from formation_keeper.core.scenario import formation_scenario
 from formation_keeper.core.simulate import simulate
@@ -157,7 +157,7 @@ class Trial:
     def parameters(self) -> dict[str, Any]:
         """The scenario columns of this trial's rows."""
         shape = np.array(self.shape)
-        g = 2.0 * (shape[-1][None, :] - shape[:-1])
+        g = g_matrix(shape, np.array(self.target))     # eq. 13 (eq. 17 for n = 2)
         s = np.linalg.svd(g, compute_uv=False)
         desired = np.linalg.norm(shape - np.array(self.target)[None, :], axis=1)
         return {'trial': self.index, 'seed': self.seed, 'heading_rad': self.heading,
@@ -189,7 +189,7 @@ def random_triangle(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
                                     (a * a + b * b - c * c) / (2 * a * b)], -1.0, 1.0))
         if angles.min() < MIN_ANGLE:
             continue
-        g = 2.0 * (pts[-1][None, :] - pts[:-1])
+        g = g_matrix(pts)
         s = np.linalg.svd(g, compute_uv=False)
         if s[-1] / s[0] < MIN_CONDITION:
             continue
