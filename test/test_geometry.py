@@ -18,7 +18,7 @@ from formation_keeper.core.geometry import (
 
 @pytest.mark.parametrize('n', [3, 4, 6])
 def test_differenced_error_is_linear_in_offset(n: int) -> None:
-    """Eq. 13 / Sec. 7: with exact distances, e = G (x_0 - x*) for any x_0."""
+    """Eq. 13 / docs/algorithm.md Sec. 7: with exact distances, e = G (x_0 - x*) for any x_0."""
     rng = np.random.default_rng(n)
     x = rng.uniform(-5, 5, size=(n, 2))
     target = rng.uniform(-5, 5, size=2)
@@ -43,7 +43,7 @@ def test_two_neighbours_quadratic_readout() -> None:
 
 
 def test_heading_is_absorbed_in_g() -> None:
-    """A command frame rotated by phi makes the controller face G_f R(phi) (Sec. 2)."""
+    """A command frame rotated by phi makes the controller face G_f R(phi) (algorithm.md §2)."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0], [1.0, 3.0]])
     geo = nominal_geometry(shape, np.array([3.0, 3.0, 4.0]))
     phi = 0.7

@@ -1,4 +1,4 @@
-"""The guarantees of Cao and Morse (Sec. 4 of ALGORITHM.md), reproduced in closed loop."""
+"""The guarantees of Cao and Morse (docs/algorithm.md Sec. 4), reproduced in closed loop."""
 
 from __future__ import annotations
 
@@ -104,7 +104,7 @@ def test_misalignment_gives_bounded_error_growing_about_linearly() -> None:
 
 
 def test_two_neighbours_converge_from_near_the_target() -> None:
-    """Claim 3 (Sec. 7): n = 2 works from near the target, with the mirror chosen by the prior."""
+    """Claim 3 (algorithm.md §7): n = 2 works from near the target, the mirror by the prior."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0]])
     target = np.array([2.0, -2.5])
     scn, sup = formation_scenario(shape, target, orientation=0.3, velocity=(0.2, 0.1),
@@ -116,7 +116,7 @@ def test_two_neighbours_converge_from_near_the_target() -> None:
 
 
 def test_four_neighbours_converge() -> None:
-    """N = 4: e in R^3, G 3 x 2 with a left inverse (Sec. 7)."""
+    """N = 4: e in R^3, G 3 x 2 with a left inverse (docs/algorithm.md Sec. 7)."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0], [4.0, 3.0], [0.0, 3.0]])
     target = np.array([2.0, -2.0])
     scn, sup = formation_scenario(shape, target, orientation=-0.8, velocity=(0.3, -0.1),
@@ -126,7 +126,7 @@ def test_four_neighbours_converge() -> None:
 
 
 def test_parameter_set_prevents_drift_under_noise() -> None:
-    """Why P matters (Sec. 5): unconstrained, G-hat drifts under 5 cm noise; balls hold."""
+    """Why P matters (algorithm.md §5): unconstrained, G-hat drifts under 5 cm noise; P holds."""
     shape = np.array([[0.0, 0.0], [4.0, 0.0], [2.0, 3.4641]])
     target = np.array([2.0, -2.0])
     out = {}

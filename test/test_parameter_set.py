@@ -275,7 +275,7 @@ def test_explicit_balls() -> None:
 
 
 def test_dwell_time_bound_matches_the_reference_check() -> None:
-    """ALGORITHM.md Sec. 8: about 7 s for lambda = 1, lambda_0 = 0.3 and a heading cover."""
+    """docs/algorithm.md Sec. 8: about 7 s for lambda = 1, lambda_0 = 0.3 and a heading cover."""
     from formation_keeper.core.supervisor import Supervisor
     sup = Supervisor(SupervisorConfig.from_params({**TRIANGLE, 'estimator_margin': 1.0,
                                                    'convergence_rate': 0.3}))

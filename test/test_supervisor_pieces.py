@@ -1,4 +1,4 @@
-"""E, C, M and S, each on its own, against closed forms and a fine ODE solver."""
+"""E, C, M and S against closed forms and a fine ODE solver (sections of docs/algorithm.md)."""
 
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ TRIANGLE = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8
 
 
 def test_gains_place_double_poles() -> None:
-    """F and k give (s + p)^2 for A = A_0 - b f and A_0 + k c (Sec. 3)."""
+    """F and k give (s + p)^2 for A = A_0 - b f and A_0 + k c (docs/algorithm.md Sec. 3)."""
     f, k = double_pole_gains(1.5)
     for mat in (A0 - np.outer(B, f), A0 + np.outer(k, C)):
         np.testing.assert_allclose(np.sort(np.linalg.eigvals(mat).real), [-1.5, -1.5],
@@ -121,7 +121,7 @@ def test_no_switch_when_the_current_estimate_is_best() -> None:
 
 def _rhs_composed(sup: Supervisor, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
     """
-    The 17 ODEs of Sec. 3 composed from the named pieces the Supervisor is built from.
+    The 17 ODEs of docs/algorithm.md Sec. 3 composed from the pieces the Supervisor is built from.
 
     E (``MultiEstimator.derivative``, eqs. 25-26), C (``CertaintyEquivalenceController.rate``,
     eq. 27), the integrator (eq. 11) and M (``Monitor.phi``/``Monitor.derivative``, eq. 28):
@@ -196,7 +196,7 @@ def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
 
 
 def test_saturation_drives_the_estimator_with_the_applied_rate() -> None:
-    """With max_speed binding, |u_0| <= max_speed and Z_2 follows the applied rate (Sec. 6)."""
+    """With max_speed binding, |u_0| <= max_speed and Z_2 follows the applied rate (§9.5)."""
     cfg = SupervisorConfig.from_params({**TRIANGLE, 'max_speed': 0.5, 'gate_enabled': False})
     sup = Supervisor(cfg)
     ranges = [12.0, 11.0, 15.0]
@@ -254,7 +254,7 @@ def test_jittered_steps_use_an_exact_taylor_correction() -> None:
 
 
 def test_row_generator_is_assembled_from_the_pieces() -> None:
-    """The generator M maps each basis row as E's derivative and C's row rate do (Sec. 9)."""
+    """The generator M maps each basis row as E's derivative and C's row rate do (§9.2)."""
     cfg = SupervisorConfig.from_params(TRIANGLE)
     sup = Supervisor(cfg)
     rng = np.random.default_rng(8)

@@ -6,7 +6,7 @@ The certainty-equivalence multi-controller C (eq. 27) and the integrator of eq. 
     u = \hat G^{+} (Z_1 + \hat G Z_2) k = \hat G^{+} Z_1 k + Z_2 k, \qquad \dot u_0 = u,
 
 where ``Ĝ^+`` is the inverse (n = 2, 3) or left inverse (n >= 4) of the current estimate. With
-``Ĝ = G`` and a converged estimator this gives ``Q̇ = Q (A_0 + k c)`` (Sec. 3).
+``Ĝ = G`` and a converged estimator this gives ``Q̇ = Q (A_0 + k c)`` (docs/algorithm.md Sec. 3).
 """
 
 from __future__ import annotations

@@ -18,8 +18,8 @@ columns; the two rows of ``[Ĝ^+ Z_1 | Ĝ^+ e]`` with ``Z_2`` and ``u_0`` use al
 transition ``T(h) = exp(M h)`` is cached per step length, so a switch of ``Ĝ`` costs nothing
 (docs/algorithm.md Sec. 9).
 
-When the speed limit binds, ``Z_2`` is driven by the rate actually applied, ``ubar`` (Sec. 6):
-the saturated row system ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c``
+When the speed limit binds, ``Z_2`` is driven by the rate actually applied, ``ubar``
+(docs/algorithm.md Sec. 6): the saturated row system ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c``
 (:func:`saturated_generator`).
 
 :class:`Gains` is one set of design constants (lambda, lambda_0) with its E, C and cached

@@ -1,5 +1,5 @@
 """
-Per-link range gating against UWB non-line-of-sight outliers (ALGORITHM.md Sec. 6).
+Per-link range gating against UWB non-line-of-sight outliers (docs/algorithm.md Sec. 6).
 
 NLOS excess ranges of 0.5-3 m violate the paper's "small errors" assumption and, fed to the
 estimator, excite it far more than the Gaussian noise does. Each link keeps an alpha-beta tracker

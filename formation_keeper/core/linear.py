@@ -10,7 +10,7 @@ FloatArray = NDArray[np.float64]
 
 def double_pole_gains(pole: float) -> tuple[FloatArray, FloatArray]:
     """
-    Return ``(f, k)`` placing double poles at ``-pole`` (Sec. 3).
+    Return ``(f, k)`` placing double poles at ``-pole`` (docs/algorithm.md Sec. 3).
 
     ``A = A_0 - b f`` has characteristic polynomial ``s^2 + f_1 s + f_2`` and ``A_0 + k c`` has
     ``s^2 - k_2 s - k_1``; both become ``(s + pole)^2``.

@@ -2,7 +2,7 @@
 Sample intake: the range links, their gates, their books, and the error vector they hold.
 
 Ranges arrive per link at their own times, some lost, some duplicated, some outliers
-(``docs/algorithm.md`` Sec. 6). Each valid sample goes through its link's innovation gate
+(docs/algorithm.md Sec. 6). Each valid sample goes through its link's innovation gate
 (:mod:`formation_keeper.core.gate`) and, if accepted, becomes the *held* range of that link:
 the zero-order hold between samples. :meth:`RangeLinks.error` turns the held ranges into the
 error ``e`` of eq. 7, differenced as in eq. 13 (n >= 3) or not (n = 2, eq. 17).

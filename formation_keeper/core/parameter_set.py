@@ -363,7 +363,7 @@ def build_parameter_set(geometry: NominalGeometry, nominal_heading: float = 0.0,
 def injected_matrix(p: FloatArray, a: FloatArray, b: FloatArray, f: FloatArray,
                     k: FloatArray, c: FloatArray) -> FloatArray:
     """
-    Matrix of the injected system ``A(P)`` on vec(Z_1, Z_2) (Sec. 3, dwell-time condition).
+    Matrix of the injected system ``A(P)`` on vec(Z_1, Z_2) (docs/algorithm.md Sec. 3.7).
 
     The linear map is ``(Z_1, Z_2) -> (Z_1 A + (Z_1 + P Z_2) b f,
     Z_2 A + P^+ (Z_1 + P Z_2) k c)``, built by applying it to the basis matrices.

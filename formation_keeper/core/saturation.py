@@ -3,7 +3,7 @@ The actuator side of a tick: the speed limit and the saturation guard (beyond th
 
 :meth:`CommandLimiter.limit` turns the controller's new command ``u_0`` into the command the
 robot gets: scaled to ``max_speed`` when it is faster (the estimator is then driven by the rate
-actually applied, ``docs/algorithm.md`` Sec. 6), or cut by the guard.
+actually applied, docs/algorithm.md Sec. 6), or cut by the guard.
 
 The guard, a two-state machine (*watching*, *armed*): at a constant saturated velocity the
 applied rate is zero, so the estimator receives no excitation; the monitoring signals of ``G``

@@ -247,7 +247,8 @@ class Supervisor:
         z2_new = y[m:, Z2]
         applied, saturated = self.limiter.limit(u0, u_new)
         if applied is not None:
-            # Redo Z_2 with the rate the robot actually gets (Sec. 6): [z_2, ubar] S(t).
+            # Redo Z_2 with the rate the robot actually gets (docs/algorithm.md Sec. 9.5).
+            # One product gives z_2(h) and its phi at h/2 and h.
             ubar = (applied - u0) / h
             ys = np.column_stack([z2, ubar]) @ tr.sat_step
             phis[m:, 1:] = ys[:, SAT_STEP_PHI]
@@ -341,7 +342,7 @@ class Supervisor:
         self.schedule.gains.estimator.shift_readout(self._z1, self._e - e_before)
 
     def _applied_rate(self) -> FloatArray:
-        """The rate of the command over the last step: the ``u`` that drove E (Sec. 6)."""
+        """The rate of the command over the last step: the ``u`` that drove E (Sec. 9.5)."""
         if self._rate_from is None:
             return np.zeros(2)
         u_prev, h = self._rate_from

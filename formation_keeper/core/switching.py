@@ -1,6 +1,6 @@
 """
-The dwell-time switching logic S (Sec. 3; Morse's standard logic, the flow chart being missing
-from the available text).
+The dwell-time switching logic S (docs/algorithm.md Sec. 3.6; Morse's standard logic, the flow
+chart being missing from the available text).
 
 ``tau`` runs at rate one. When it reaches ``tau_D - tau_C`` the monitor matrix is sampled,
 ``X := W``, and ``P_X = argmin_{P in P} M(X, P)`` is computed. When ``tau`` reaches ``tau_D``:
