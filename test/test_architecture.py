@@ -18,57 +18,34 @@ ROOT = Path(__file__).resolve().parents[1]
 PACKAGE = ROOT / 'formation_keeper'
 
 # The rooms of the package, and which rooms each may import (besides itself). The README's
-# "Layout" section shows the same table in words; test_readme_shows_every_room keeps them
-# together. Most specific prefix wins.
+# "Layout" table shows, for each room, the rooms that may import it: the inverse of this one;
+# test_readme_layout_matches_the_rooms keeps them equal. Most specific prefix wins.
+_CORE = frozenset({'formation_keeper.core', 'formation_keeper.core.errors',
+                   'formation_keeper.core.types', 'formation_keeper.core.config'})
 ROOMS: dict[str, frozenset[str]] = {
     'formation_keeper': frozenset(),                     # __init__: the version only
     'formation_keeper.core.errors': frozenset(),
     'formation_keeper.core.types': frozenset(),
     'formation_keeper.core.config': frozenset({'formation_keeper.core.errors'}),
-    'formation_keeper.core': frozenset({'formation_keeper.core.errors',
-                                        'formation_keeper.core.types',
-                                        'formation_keeper.core.config'}),
+    'formation_keeper.core': _CORE - {'formation_keeper.core'},
     'formation_keeper.blas': frozenset(),
     'formation_keeper.entry': frozenset({'formation_keeper.blas',
                                          'formation_keeper.core.errors'}),
+    'formation_keeper.ros_messages': frozenset({'formation_keeper.core.errors'}),
     'formation_keeper.bag': frozenset({'formation_keeper', 'formation_keeper.core.errors'}),
-    'formation_keeper.baselines': frozenset({'formation_keeper.core',
-                                             'formation_keeper.core.errors',
-                                             'formation_keeper.core.types',
-                                             'formation_keeper.core.config'}),
-    'formation_keeper.analysis': frozenset({'formation_keeper.core',
-                                            'formation_keeper.core.errors',
-                                            'formation_keeper.core.types',
-                                            'formation_keeper.core.config',
-                                            'formation_keeper.bag'}),
-    'formation_keeper.nodes': frozenset({'formation_keeper.core',
-                                         'formation_keeper.core.errors',
-                                         'formation_keeper.core.types',
-                                         'formation_keeper.core.config',
-                                         'formation_keeper.bag', 'formation_keeper.entry'}),
-    'formation_keeper.sweep': frozenset({'formation_keeper.core',
-                                         'formation_keeper.core.errors',
-                                         'formation_keeper.core.types',
-                                         'formation_keeper.core.config',
-                                         'formation_keeper.baselines',
-                                         'formation_keeper.analysis',
-                                         'formation_keeper.entry', 'formation_keeper.blas'}),
-    'formation_keeper.launcher': frozenset({'formation_keeper.core',
-                                            'formation_keeper.core.errors',
-                                            'formation_keeper.core.config',
-                                            'formation_keeper.entry'}),
-    'formation_keeper.bench': frozenset({'formation_keeper.core',
-                                         'formation_keeper.core.errors',
-                                         'formation_keeper.core.types',
-                                         'formation_keeper.core.config',
-                                         'formation_keeper.entry'}),
-    'formation_keeper.cli': frozenset({'formation_keeper.core', 'formation_keeper.core.errors',
-                                       'formation_keeper.core.types',
-                                       'formation_keeper.core.config',
-                                       'formation_keeper.entry', 'formation_keeper.bag',
-                                       'formation_keeper.analysis', 'formation_keeper.nodes',
-                                       'formation_keeper.launcher', 'formation_keeper.sweep',
-                                       'formation_keeper.bench', 'formation_keeper.blas'}),
+    'formation_keeper.baselines': _CORE,
+    'formation_keeper.analysis': _CORE | {'formation_keeper.bag',
+                                          'formation_keeper.ros_messages'},
+    'formation_keeper.nodes': _CORE | {'formation_keeper.bag', 'formation_keeper.entry',
+                                       'formation_keeper.ros_messages'},
+    'formation_keeper.sweep': _CORE | {'formation_keeper.baselines', 'formation_keeper.entry',
+                                       'formation_keeper.blas'},
+    'formation_keeper.launcher': _CORE | {'formation_keeper.entry'},
+    'formation_keeper.bench': _CORE | {'formation_keeper.entry'},
+    'formation_keeper.cli': _CORE | {'formation_keeper.entry', 'formation_keeper.blas',
+                                     'formation_keeper.bag', 'formation_keeper.analysis',
+                                     'formation_keeper.nodes', 'formation_keeper.launcher',
+                                     'formation_keeper.sweep', 'formation_keeper.bench'},
     'formation_keeper.__main__': frozenset({'formation_keeper.cli'}),
 }
 # Rooms that must work without ROS: no rclpy or message package, not even lazily.
@@ -194,15 +171,33 @@ def test_ros_free_rooms_import_no_ros(room: str) -> None:
     assert not bad, bad
 
 
-def test_readme_shows_every_room() -> None:
-    """The README's layout section names every room of the package."""
-    readme = (ROOT / 'README.md').read_text()
-    section = readme.split('## Layout', 1)[1].split('\n## ', 1)[0]
+def _path(room: str) -> str:
+    """``formation_keeper.core.types`` -> ``core/types.py``; a package -> ``sweep/``."""
+    rel = room.removeprefix('formation_keeper.').replace('.', '/')
+    return rel + '/' if (PACKAGE / rel).is_dir() else rel + '.py'
+
+
+def layout_rows() -> dict[str, set[str]]:
+    """For each room's path, the paths of the rooms that may import it (itself aside)."""
+    rows: dict[str, set[str]] = {}
     for room in ROOMS:
         if room in ('formation_keeper', 'formation_keeper.__main__'):
             continue
-        path = room.replace('.', '/')
-        assert f'{path}/' in section or f'{path}.py' in section, path
+        rows[_path(room)] = {_path(r) for r, deps in ROOMS.items()
+                             if room in deps and r not in ('formation_keeper.__main__', room)}
+    return rows
+
+
+def test_readme_layout_matches_the_rooms() -> None:
+    """The README's layout table lists every room and exactly the rooms that may import it."""
+    readme = (ROOT / 'README.md').read_text()
+    section = readme.split('\n## Layout\n', 1)[1].split('\n## ', 1)[0]
+    found = {}
+    for line in section.splitlines():
+        cells = [c.strip() for c in line.strip().strip('|').split('|')]
+        if len(cells) == 3 and cells[0].startswith('`'):
+            found[cells[0].strip('`')] = set(re.findall(r'`([^`]+)`', cells[2])) - {'nothing'}
+    assert found == layout_rows()
 
 
 # Names of files outside this repository that earlier notes cited.
