@@ -16,17 +16,17 @@ from rosbags import rosbag2, typesys
 from sensor_msgs.msg import Range
 import yaml
 
-from formation_keeper.bag.reader import BagReader, deserialize
-from formation_keeper.bag.salvage import salvage
-from formation_keeper.bag.writer import (
-    BagWriter,
+from formation_keeper.bag.msgdefs import find_message_definition
+from formation_keeper.bag.qos import (
     dump_qos_profiles,
     DURATION_INFINITE,
-    find_message_definition,
     load_qos_profiles,
     QosDuration,
     QosProfile,
 )
+from formation_keeper.bag.reader import BagReader, deserialize
+from formation_keeper.bag.salvage import salvage
+from formation_keeper.bag.writer import BagWriter
 from formation_keeper.core.errors import FormationKeeperError
 
 TYPESTORE = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)

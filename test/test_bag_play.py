@@ -21,7 +21,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
 from formation_keeper.bag.play import play, qos_from_rclpy, qos_to_rclpy
-from formation_keeper.bag.writer import BagWriter, QosProfile
+from formation_keeper.bag.qos import QosProfile
+from formation_keeper.bag.writer import BagWriter
 from formation_keeper.core.errors import FormationKeeperError
 
 pytestmark = pytest.mark.ros

@@ -6,16 +6,12 @@ ROS 2 bags in the rosbag2 (Jazzy) MCAP layout, usable without a ROS context.
 bag and needs rclpy, so it is not imported here: ``from formation_keeper.bag.play import play``.
 """
 
+from formation_keeper.bag.metadata import FileInfo, TopicInfo
+from formation_keeper.bag.msgdefs import MessageDefinition
+from formation_keeper.bag.qos import QosDuration, QosProfile
 from formation_keeper.bag.reader import BagMessage, BagReader, deserialize
 from formation_keeper.bag.salvage import FileSalvage, salvage, SalvageReport
-from formation_keeper.bag.writer import (
-    BagWriter,
-    FileInfo,
-    MessageDefinition,
-    QosDuration,
-    QosProfile,
-    TopicInfo,
-)
+from formation_keeper.bag.writer import BagWriter
 
 __all__ = [
     'BagMessage', 'BagReader', 'BagWriter', 'FileInfo', 'FileSalvage', 'MessageDefinition',

@@ -31,13 +31,13 @@ from rclpy.qos import (
 )
 from rosgraph_msgs.msg import Clock
 
-from formation_keeper.bag.reader import BagReader, message_class
-from formation_keeper.bag.writer import (
+from formation_keeper.bag.qos import (
     adapt_offer_to_recorded_offers,
     DURATION_UNSPECIFIED,
     QosDuration,
     QosProfile,
 )
+from formation_keeper.bag.reader import BagReader, message_class
 from formation_keeper.core.errors import FormationKeeperError
 
 #: Frequency of ``/clock`` messages while waiting between messages (rosbag2's default is 40 Hz).

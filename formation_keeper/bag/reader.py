@@ -25,12 +25,8 @@ from mcap.reader import make_reader
 from mcap.records import Channel, Schema
 import yaml
 
-from formation_keeper.bag.writer import (
-    INT64_MAX,
-    MCAP_PROFILE,
-    METADATA_FILENAME,
-    TopicInfo,
-)
+from formation_keeper.bag.metadata import INT64_MAX, METADATA_FILENAME, TopicInfo
+from formation_keeper.bag.writer import MCAP_PROFILE
 from formation_keeper.core.errors import FormationKeeperError
 
 #: First (and last) eight bytes of every MCAP file.

@@ -24,17 +24,17 @@ from mcap.opcode import Opcode
 from mcap.records import Channel, Chunk, McapRecord, Message, Schema
 from mcap.stream_reader import breakup_chunk, StreamReader
 
-from formation_keeper.bag.reader import BagReader, DamagedBagError, MCAP_MAGIC, storage_files
-from formation_keeper.bag.writer import (
+from formation_keeper.bag.metadata import (
     bag_metadata,
-    dump_yaml,
     FileInfo,
-    McapFileWriter,
-    MessageDefinition,
     METADATA_FILENAME,
     TopicInfo,
     write_metadata_file,
 )
+from formation_keeper.bag.msgdefs import MessageDefinition
+from formation_keeper.bag.reader import BagReader, DamagedBagError, MCAP_MAGIC, storage_files
+from formation_keeper.bag.rosbag2_yaml import dump_yaml
+from formation_keeper.bag.writer import McapFileWriter
 from formation_keeper.core.errors import FormationKeeperError
 
 _RECORD_HEADER = struct.Struct('<BQ')
