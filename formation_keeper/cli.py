@@ -155,7 +155,7 @@ def cmd_play(args: argparse.Namespace) -> int:
     """Republish a bag with its recorded timing and QoS."""
     import os
     os.environ.setdefault('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
-    from formation_keeper.bag.play import play
+    from formation_keeper.nodes.player import play
     report = play(args.bag, rate=args.rate, clock=args.clock, topics=args.topics or None,
                   loop=args.loop, wait_for_subscribers=args.wait)
     print(f'published {report.messages_published} messages in {report.wall_time:.1f} s '

@@ -24,10 +24,11 @@ from formation_keeper.bag.qos import (
     QosDuration,
     QosProfile,
 )
-from formation_keeper.bag.reader import BagReader, deserialize
+from formation_keeper.bag.reader import BagReader
 from formation_keeper.bag.salvage import salvage
 from formation_keeper.bag.writer import BagWriter
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.ros_messages import deserialize
 
 TYPESTORE = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
 

@@ -20,10 +20,11 @@ from ros_util import pick_test_domain
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
 
-from formation_keeper.bag.play import play, qos_from_rclpy, qos_to_rclpy
 from formation_keeper.bag.qos import QosProfile
 from formation_keeper.bag.writer import BagWriter
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.nodes.player import play
+from formation_keeper.nodes.qos import qos_from_rclpy, qos_to_rclpy
 
 pytestmark = pytest.mark.ros
 DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_PLAY', (84, 87, 90))

@@ -669,7 +669,7 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
 
 
 def _deserialize(data: bytes, msg_type: str) -> Any:
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     return deserialize(data, msg_type)
 
 

@@ -112,7 +112,7 @@ def _topic(topics: Iterable[str], suffix: str) -> str | None:
 
 def recorded_config(reader: Any) -> dict[str, Any] | None:
     """The supervisor parameters recorded on ``.../supervisor/config``, if any."""
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     topic = _topic(reader.topics, 'supervisor/config')
     if topic is None:
         return None
@@ -140,7 +140,7 @@ def supervisor_params(reader: Any, params_file: str | Path | None) -> tuple[dict
 
 
 def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     ticks = []
     for msg in reader.messages([topic]):
         ticks.append(decode_inputs(list(deserialize(msg.data, msg.type).data)))
@@ -148,7 +148,7 @@ def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
 
 
 def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     topics = {}
     for i, name in enumerate(cfg.neighbor_names):
         topic = _topic(reader.topics, f'range/{name}')

@@ -33,7 +33,7 @@ def _stamp(msg: Any) -> float:
 
 
 def _poses(reader: Any, topic: str) -> tuple[FloatArray, FloatArray]:
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     t, xy = [], []
     for m in reader.messages([topic]):
         msg = deserialize(m.data, m.type)
@@ -43,7 +43,7 @@ def _poses(reader: Any, topic: str) -> tuple[FloatArray, FloatArray]:
 
 
 def _ranges(reader: Any, topic: str) -> tuple[FloatArray, FloatArray]:
-    from formation_keeper.bag.reader import deserialize
+    from formation_keeper.ros_messages import deserialize
     t, y = [], []
     for m in reader.messages([topic]):
         t.append(m.log_time_ns * 1e-9)

@@ -3,8 +3,8 @@ Read rosbag2 (MCAP) bags: a bag directory or a bare ``.mcap`` file, without a RO
 
 `BagReader` lists topics (type, message count, offered QoS text, type hash) and iterates
 messages as `BagMessage` tuples ``(topic, type, log_time_ns, publish_time_ns, data)`` with the
-raw CDR bytes.  `deserialize` turns those bytes into a message object when rclpy is available
-(imported only then).  Every problem a user can cause - a missing path, a directory without an
+raw CDR bytes (`formation_keeper.ros_messages.deserialize` turns them into message objects,
+with rclpy).  Every problem a user can cause - a missing path, a directory without an
 MCAP file, a file that is not MCAP, a file cut short by a crash - raises `FormationKeeperError`
 with a message that says what to do.
 """
@@ -13,7 +13,6 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, replace
-import importlib
 import os
 from pathlib import Path
 import re
@@ -307,46 +306,5 @@ class BagReader:
                 f'{file.path} is damaged ({exc}): {salvage_hint(self.path)}') from None
 
 
-def message_class(msg_type: str) -> Any:
-    """
-    Return the Python class of a ROS message type (``pkg/msg/Type``), importing it lazily.
-
-    Uses ``rosidl_runtime_py.utilities.get_message`` when installed, else imports
-    ``pkg.msg`` directly.
-
-    :raises FormationKeeperError: if the type's Python package is not installed.
-    """
-    try:
-        from rosidl_runtime_py.utilities import get_message
-    except ImportError:
-        get_message = None
-    try:
-        if get_message is not None:
-            return get_message(msg_type)
-        package, _, type_name = msg_type.partition('/msg/')
-        if not package or not type_name:
-            raise ValueError(f'{msg_type!r} is not of the form pkg/msg/Type')
-        return getattr(importlib.import_module(f'{package}.msg'), type_name)
-    except (AttributeError, ImportError, ValueError) as exc:
-        raise FormationKeeperError(
-            f'message type {msg_type} is not available in this Python environment ({exc}); '
-            'install or source the package that defines it') from None
-
-
-def deserialize(data: bytes, msg_type: str) -> Any:
-    """
-    Deserialise CDR bytes into a message object with rclpy.
-
-    :raises FormationKeeperError: if rclpy or the message package is not importable.
-    """
-    try:
-        from rclpy.serialization import deserialize_message
-    except ImportError:
-        raise FormationKeeperError(
-            'deserialising messages needs rclpy: install ROS 2 Jazzy (or its PyPI wheels) and '
-            'source its environment') from None
-    return deserialize_message(data, message_class(msg_type))
-
-
-__all__ = ['BagMessage', 'BagReader', 'DamagedBagError', 'check_mcap_file', 'deserialize',
-           'message_class', 'salvage_hint', 'storage_files']
+__all__ = ['BagMessage', 'BagReader', 'DamagedBagError', 'check_mcap_file', 'salvage_hint',
+           'storage_files']

@@ -41,11 +41,11 @@ from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
-from formation_keeper.bag.play import qos_from_rclpy, qos_to_rclpy
 from formation_keeper.bag.qos import adapt_request_to_offers, QosProfile
-from formation_keeper.bag.reader import message_class
 from formation_keeper.bag.writer import BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
+from formation_keeper.nodes.qos import qos_from_rclpy, qos_to_rclpy
+from formation_keeper.ros_messages import message_class
 
 #: Period of the graph re-scan that picks up late topics, in seconds (``ros2 bag record -a``).
 DISCOVERY_PERIOD = 1.0

@@ -1,19 +1,18 @@
 """
 Republish a bag like ``ros2 bag play``: recorded timing, recorded QoS, serialised bytes as is.
 
-This is the one module of ``formation_keeper.bag`` that needs rclpy; it also holds the
-conversions between rclpy's ``QoSProfile`` and the plain `QosProfile` dataclass that the
-recorder node uses.
+`play` reads the bag with `formation_keeper.bag.reader.BagReader`, offers on each topic the QoS
+its recorded publishers offered (`formation_keeper.bag.qos.adapt_offer_to_recorded_offers`,
+converted by `formation_keeper.nodes.qos`) and publishes the recorded CDR bytes with the
+recorded spacing, optionally with ``/clock``.  ``formation-keeper play`` runs it.
 """
 
 from __future__ import annotations
 
 from collections.abc import Iterable
 from dataclasses import dataclass, field
-from enum import IntEnum
 import os
 import time
-from typing import Any
 
 from builtin_interfaces.msg import Time
 import rclpy
@@ -22,23 +21,14 @@ from rclpy.duration import Duration
 from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.publisher import Publisher
-from rclpy.qos import (
-    DurabilityPolicy,
-    HistoryPolicy,
-    LivelinessPolicy,
-    QoSProfile,
-    ReliabilityPolicy,
-)
+from rclpy.qos import ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 
-from formation_keeper.bag.qos import (
-    adapt_offer_to_recorded_offers,
-    DURATION_UNSPECIFIED,
-    QosDuration,
-    QosProfile,
-)
-from formation_keeper.bag.reader import BagReader, message_class
+from formation_keeper.bag.qos import adapt_offer_to_recorded_offers
+from formation_keeper.bag.reader import BagReader
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.nodes.qos import qos_to_rclpy
+from formation_keeper.ros_messages import message_class
 
 #: Frequency of ``/clock`` messages while waiting between messages (rosbag2's default is 40 Hz).
 CLOCK_FREQUENCY = 40.0
@@ -47,57 +37,6 @@ _MAX_SLEEP = 0.05
 #: How long to wait at the end for reliable subscribers to acknowledge the last messages.
 _ACK_TIMEOUT = Duration(seconds=1.0)
 
-
-# --------------------------------------------------------------------------------------------
-# QoS conversions
-
-def _duration_to_rclpy(value: QosDuration) -> Duration:
-    return Duration(nanoseconds=value.nanoseconds)
-
-
-def qos_to_rclpy(profile: QosProfile) -> QoSProfile:
-    """Return the rclpy ``QoSProfile`` for a `QosProfile` (unknown policies: system default)."""
-    def policy(enum: type[IntEnum], name: str) -> Any:
-        return enum.__members__.get(name.upper(), enum['SYSTEM_DEFAULT'])
-
-    history = policy(HistoryPolicy, profile.history)
-    if history == HistoryPolicy.UNKNOWN:
-        history = HistoryPolicy.KEEP_LAST
-    return QoSProfile(
-        history=history,
-        depth=max(profile.depth, 1),
-        reliability=policy(ReliabilityPolicy, profile.reliability),
-        durability=policy(DurabilityPolicy, profile.durability),
-        deadline=_duration_to_rclpy(profile.deadline),
-        lifespan=_duration_to_rclpy(profile.lifespan),
-        liveliness=policy(LivelinessPolicy, profile.liveliness),
-        liveliness_lease_duration=_duration_to_rclpy(profile.liveliness_lease_duration),
-        avoid_ros_namespace_conventions=profile.avoid_ros_namespace_conventions,
-    )
-
-
-def qos_from_rclpy(qos: QoSProfile) -> QosProfile:
-    """Return the `QosProfile` (rmw policy names) of an rclpy ``QoSProfile``."""
-    def duration(value: Duration | None) -> QosDuration:
-        if value is None:
-            return DURATION_UNSPECIFIED
-        return QosDuration.from_nanoseconds(value.nanoseconds)
-
-    return QosProfile(
-        history=qos.history.name.lower(),
-        depth=int(qos.depth),
-        reliability=qos.reliability.name.lower(),
-        durability=qos.durability.name.lower(),
-        deadline=duration(qos.deadline),
-        lifespan=duration(qos.lifespan),
-        liveliness=qos.liveliness.name.lower(),
-        liveliness_lease_duration=duration(qos.liveliness_lease_duration),
-        avoid_ros_namespace_conventions=bool(qos.avoid_ros_namespace_conventions),
-    )
-
-
-# --------------------------------------------------------------------------------------------
-# Playback
 
 @dataclass
 class PlayReport:
@@ -246,4 +185,4 @@ def play(bag_path: str | os.PathLike[str], rate: float = 1.0, clock: bool = Fals
     return report
 
 
-__all__ = ['CLOCK_FREQUENCY', 'PlayReport', 'play', 'qos_from_rclpy', 'qos_to_rclpy']
+__all__ = ['CLOCK_FREQUENCY', 'PlayReport', 'play']
