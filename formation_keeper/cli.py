@@ -107,6 +107,13 @@ def cmd_params(args: argparse.Namespace) -> int:
         except ImportError:
             print('(rclpy not importable: the node-only parameters are not listed)',
                   file=sys.stderr)
+    elif args.node == 'recorder':
+        try:  # the recorder's table lives in its node module, which needs rclpy
+            from formation_keeper.nodes.recorder import RECORDER_PARAMETERS
+        except ImportError as exc:
+            raise FormationKeeperError(
+                f'the recorder parameters need rclpy and its message packages: {exc}') from None
+        specs = RECORDER_PARAMETERS
     else:
         specs = NEIGHBOR_SIM_NODE_PARAMETERS
     print(parameter_table(specs))
@@ -121,6 +128,8 @@ def parameter_table(specs: Sequence[Any]) -> str:
         default = s.default
         if isinstance(default, float):
             default = f'{default:.6g}'
+        elif default == '':
+            default = "''"
         rng = ''
         if s.minimum is not None or s.maximum is not None:
             lo = '' if s.minimum is None else f'{s.minimum:.6g}'
@@ -220,7 +229,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
-    p.add_argument('node', choices=('supervisor', 'neighbor_sim'))
+    p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'recorder'))
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')

@@ -13,7 +13,7 @@ README = (ROOT / 'README.md').read_text()
 
 def test_parameter_tables_are_generated_from_the_code() -> None:
     """Blocks between <!-- params:NODE --> markers equal `formation-keeper params NODE`."""
-    for node in ('supervisor', 'neighbor_sim'):
+    for node in ('supervisor', 'neighbor_sim', 'recorder'):
         proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'params', node],
                               capture_output=True, text=True, cwd=ROOT, timeout=60, check=True)
         block = re.search(rf'<!-- params:{node} -->\n(.*?)\n<!-- /params:{node} -->', README,
@@ -26,8 +26,8 @@ def test_parameter_tables_are_generated_from_the_code() -> None:
 
 def test_recorder_parameters_are_documented() -> None:
     """Every parameter the recorder declares has a row in the README."""
-    source = (ROOT / 'formation_keeper' / 'nodes' / 'recorder.py').read_text()
-    declared = set(re.findall(r"self\._declare\('([a-z_]+)'", source))
+    from formation_keeper.nodes.recorder import RECORDER_PARAMETERS
+    declared = {spec.name for spec in RECORDER_PARAMETERS}
     assert declared
     for name in declared:
         assert f'| `{name}` |' in README, name

@@ -21,6 +21,7 @@ import pytest
 import rclpy
 from rclpy.context import Context
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
 from ros_util import node_environment, pick_test_domain
 from rosbags import rosbag2, typesys
@@ -29,6 +30,7 @@ from sensor_msgs.msg import Range
 from formation_keeper.bag.reader import BagReader
 from formation_keeper.bag.salvage import salvage
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.nodes.recorder import Recorder
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -204,14 +206,18 @@ def test_sigkill_then_salvage_recovers_all_but_the_last_second(
     assert values == [float(i) for i in range(len(values))]
 
 
-def test_sigterm_closes_the_bag(
-        tmp_path: Path, start_recorder: Callable[..., RecorderProcess]) -> None:
-    bag = tmp_path / 'term'
-    recorder = start_recorder(f'bag_path:={bag}', f'topics:=[{PREFIX}/nothing]')
+def _wait_until_recording(recorder: RecorderProcess) -> None:
     deadline = time.monotonic() + DISCOVERY_TIMEOUT
     while 'recording' not in recorder.output():
         assert time.monotonic() < deadline and recorder.process.poll() is None
         time.sleep(0.05)
+
+
+def test_sigterm_closes_the_bag(
+        tmp_path: Path, start_recorder: Callable[..., RecorderProcess]) -> None:
+    bag = tmp_path / 'term'
+    recorder = start_recorder(f'bag_path:={bag}', f'topics:=[{PREFIX}/nothing]')
+    _wait_until_recording(recorder)
     assert recorder.stop(signal.SIGTERM) == 0, recorder.output()
     assert (bag / 'metadata.yaml').is_file()
     assert BagReader(bag).message_count == 0
@@ -224,7 +230,7 @@ def test_sigterm_closes_the_bag(
     (('bag_path:={new}', 'flush_period:=1'), 'flush_period'),
     (('bag_path:={new}', 'exclude_regex:=(unclosed'), 'exclude_regex'),
 ])
-def test_bad_parameters_exit_non_zero_naming_the_parameter(
+def test_bad_parameters_exit_2_naming_the_parameter(
         tmp_path: Path, start_recorder: Callable[..., RecorderProcess],
         parameters: tuple[str, ...], named: str) -> None:
     existing = tmp_path / 'existing'
@@ -234,8 +240,38 @@ def test_bad_parameters_exit_non_zero_naming_the_parameter(
                                 for p in parameters))
     code = recorder.process.wait(30)
     output = recorder.output()
-    assert code != 0
+    assert code == 2, output
     assert f"parameter '{named}'" in output
     assert 'Traceback' not in output
     assert (existing / 'keep.txt').read_text() == 'precious'
     assert not (tmp_path / 'new').exists()
+
+
+def test_unknown_parameter_is_warned_about_and_ignored(
+        tmp_path: Path, start_recorder: Callable[..., RecorderProcess]) -> None:
+    bag = tmp_path / 'typo'
+    recorder = start_recorder(f'bag_path:={bag}', f'topics:=[{PREFIX}/nothing]',
+                              'flush_perod:=0.2')
+    _wait_until_recording(recorder)
+    assert recorder.stop(signal.SIGINT) == 0, recorder.output()
+    assert "ignoring unknown parameter 'flush_perod'" in recorder.output()
+    assert (bag / 'metadata.yaml').is_file()
+
+
+def test_destroy_closes_the_bag_after_the_context_is_shut_down(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """run_node skips before_destroy without a context; destroy_node still closes the bag."""
+    monkeypatch.setenv('ROS_AUTOMATIC_DISCOVERY_RANGE', 'LOCALHOST')
+    bag = tmp_path / 'shut'
+    context = Context()
+    rclpy.init(context=context, domain_id=DOMAIN_ID)
+    try:
+        recorder = Recorder(context=context, parameter_overrides=[
+            Parameter('bag_path', value=str(bag)),
+            Parameter('topics', value=[f'{PREFIX}/nothing'])])
+    finally:
+        rclpy.shutdown(context=context)
+    assert not (bag / 'metadata.yaml').exists()
+    recorder.destroy_node()
+    assert (bag / 'metadata.yaml').is_file()
+    assert BagReader(bag).message_count == 0

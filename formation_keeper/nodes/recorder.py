@@ -12,6 +12,10 @@ SIGKILL loses about a second at most (``formation-keeper salvage`` repairs such 
 or SIGTERM close the bag and write ``metadata.yaml``.  Counts of received, written and dropped
 messages per topic go to ``/diagnostics`` once a second and to the log at the end.
 
+The parameters are `RECORDER_PARAMETERS`, declared and run like the other nodes'
+(`formation_keeper.nodes.params`): an unknown override is warned about, read-only ones cannot be
+changed, and a bad value stops the node with one line naming the parameter and exit code 2.
+
 Limits: the subscription QoS is chosen when a topic is first seen, so a publisher that appears
 later with a stricter offer is matched only if compatible; on a topic that other nodes also
 publish (``/diagnostics``, ``/rosout``) this node's own messages are recorded too.
@@ -26,27 +30,27 @@ import sys
 from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rcl_interfaces.msg import FloatingPointRange, IntegerRange, ParameterDescriptor
-import rclpy
 from rclpy.event_handler import SubscriptionEventCallbacks, UnsupportedEventTypeError
-from rclpy.exceptions import (
-    InvalidParameterTypeException,
-    InvalidParameterValueException,
-    InvalidTopicNameException,
-    ParameterUninitializedException,
-)
-from rclpy.executors import ExternalShutdownException
+from rclpy.exceptions import InvalidTopicNameException
 from rclpy.logging import get_logger
 from rclpy.node import Node
-from rclpy.parameter import Parameter
 from rclpy.topic_endpoint_info import TopicEndpointInfo
 
 from formation_keeper.bag.qos import adapt_request_to_offers, QosProfile
 from formation_keeper.bag.writer import BagWriter, DEFAULT_CHUNK_SIZE, DEFAULT_FLUSH_PERIOD
+from formation_keeper.core.config import (
+    DOUBLE,
+    INTEGER,
+    ParameterSpec,
+    STRING,
+    STRING_ARRAY,
+)
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
+from formation_keeper.nodes.params import declare_node_parameters, run_node
 from formation_keeper.nodes.qos import qos_from_rclpy, qos_to_rclpy
 from formation_keeper.ros_messages import message_class
 
+NODE_NAME = 'recorder'
 #: Period of the graph re-scan that picks up late topics, in seconds (``ros2 bag record -a``).
 DISCOVERY_PERIOD = 1.0
 #: Period of the ``/diagnostics`` status, in seconds.
@@ -57,6 +61,29 @@ DEFAULT_QUEUE_DEPTH = 100
 DRAIN_BATCH = 100
 #: Largest chunk size accepted, in bytes.
 MAX_CHUNK_SIZE = 1 << 30
+
+#: The recorder's parameters (``formation-keeper params recorder`` prints them for the README).
+#: They live here, not in the core: they describe a ROS node and the bag it writes.
+RECORDER_PARAMETERS: tuple[ParameterSpec, ...] = (
+    ParameterSpec('bag_path', STRING, '', '',
+                  'Bag directory to create (required; an existing path is refused).'),
+    ParameterSpec('topics', STRING_ARRAY, [], '',
+                  'Topics to record; empty records every discovered topic (re-scanned every '
+                  'second).'),
+    ParameterSpec('exclude_regex', STRING, '', '',
+                  'Regular expression (Python syntax, searched) of topics not to record.'),
+    ParameterSpec('chunk_size', INTEGER, DEFAULT_CHUNK_SIZE, 'bytes',
+                  'MCAP chunk size; small chunks bound the loss on a crash.', 1, MAX_CHUNK_SIZE),
+    ParameterSpec('flush_period', DOUBLE, DEFAULT_FLUSH_PERIOD, 's',
+                  'Period of the flushes of the bag file; bounds the loss on a crash (0: every '
+                  'message).', 0.0, 60.0),
+    ParameterSpec('max_bag_size', INTEGER, 0, 'bytes',
+                  'Split to a new .mcap file at this size (0: no split).', 0),
+    ParameterSpec('max_bag_duration', DOUBLE, 0.0, 's',
+                  'Split to a new .mcap file after this long (0: no split).', 0.0, 1e9),
+    ParameterSpec('queue_depth', INTEGER, DEFAULT_QUEUE_DEPTH, '',
+                  'History depth of each subscription.', 1, 100_000),
+)
 
 
 @dataclass(frozen=True)
@@ -100,23 +127,11 @@ class TopicCounts:
         return f'received {self.received}, written {self.written}, dropped {self.dropped}'
 
 
-def _descriptor(description: str, **ranges: Any) -> ParameterDescriptor:
-    return ParameterDescriptor(description=description, read_only=True, **ranges)
-
-
-def _int_range(low: int, high: int) -> dict[str, list[IntegerRange]]:
-    return {'integer_range': [IntegerRange(from_value=low, to_value=high, step=0)]}
-
-
-def _float_range(low: float, high: float) -> dict[str, list[FloatingPointRange]]:
-    return {'floating_point_range': [FloatingPointRange(from_value=low, to_value=high, step=0.0)]}
-
-
 class Recorder(Node):
     """Record topics to a bag; see the module docstring."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__('recorder', **kwargs)
+        super().__init__(NODE_NAME, **kwargs)
         self.config = self._read_parameters()
         try:
             self._writer = BagWriter(
@@ -140,40 +155,11 @@ class Recorder(Node):
 
     # ---- parameters ----------------------------------------------------------------------
 
-    def _declare(self, name: str, default: Any, descriptor: ParameterDescriptor) -> Any:
-        try:
-            self.declare_parameter(name, default, descriptor)
-            return self.get_parameter(name).value
-        except ParameterUninitializedException:
-            return None
-        except InvalidParameterTypeException as exc:
-            hint = ' (write a decimal point, e.g. 1.0)' if isinstance(default, float) else ''
-            raise ConfigError(name, str(exc).rsplit(': ', 1)[0] + hint) from None
-        except InvalidParameterValueException as exc:
-            raise ConfigError(name, str(exc).rsplit(': ', 1)[0]) from None
-
     def _read_parameters(self) -> RecorderConfig:
-        bag_path = self._declare('bag_path', '', _descriptor(
-            'Bag directory to create (required; an existing path is refused).'))
-        topics = self._declare('topics', Parameter.Type.STRING_ARRAY, _descriptor(
-            'Topics to record; empty records every discovered topic (re-scanned every '
-            'second).')) or []
-        chunk_size = self._declare('chunk_size', DEFAULT_CHUNK_SIZE, _descriptor(
-            'MCAP chunk size in bytes.', **_int_range(1, MAX_CHUNK_SIZE)))
-        flush_period = self._declare('flush_period', DEFAULT_FLUSH_PERIOD, _descriptor(
-            'Seconds between flushes of the bag file; bounds the loss on a crash (0: every '
-            'message).', **_float_range(0.0, 60.0)))
-        max_bag_size = self._declare('max_bag_size', 0, _descriptor(
-            'Split to a new .mcap file at this many bytes (0: no split).',
-            **_int_range(0, 2**63 - 1)))
-        max_bag_duration = self._declare('max_bag_duration', 0.0, _descriptor(
-            'Split to a new .mcap file after this many seconds (0: no split).',
-            **_float_range(0.0, 1e9)))
-        exclude = self._declare('exclude_regex', '', _descriptor(
-            'Regular expression (Python syntax, searched) of topics not to record.'))
-        queue_depth = self._declare('queue_depth', DEFAULT_QUEUE_DEPTH, _descriptor(
-            'History depth of each subscription.', **_int_range(1, 100_000)))
-
+        values = declare_node_parameters(self, RECORDER_PARAMETERS)
+        bag_path = values['bag_path']
+        topics = values['topics']
+        exclude = values['exclude_regex']
         if not bag_path:
             raise ConfigError('bag_path', 'is required: pass -p bag_path:=<new bag directory>')
         try:
@@ -185,10 +171,12 @@ class Recorder(Node):
         except re.error as exc:
             raise ConfigError('exclude_regex',
                               f'{exclude!r} is not a valid regex: {exc}') from None
-        return RecorderConfig(bag_path=bag_path, topics=resolved, chunk_size=chunk_size,
-                              flush_period=flush_period, max_bag_size=max_bag_size,
-                              max_bag_duration=max_bag_duration, exclude_regex=pattern,
-                              queue_depth=queue_depth)
+        return RecorderConfig(bag_path=bag_path, topics=resolved,
+                              chunk_size=values['chunk_size'],
+                              flush_period=values['flush_period'],
+                              max_bag_size=values['max_bag_size'],
+                              max_bag_duration=values['max_bag_duration'],
+                              exclude_regex=pattern, queue_depth=values['queue_depth'])
 
     # ---- discovery -----------------------------------------------------------------------
 
@@ -313,11 +301,17 @@ class Recorder(Node):
         self._diagnostics.publish(array)
 
     def close(self) -> None:
-        """Close the bag (writes ``metadata.yaml``) and log the counts per topic."""
+        """
+        Close the bag (writes ``metadata.yaml``) and log the counts per topic.
+
+        `main` runs it through `run_node`'s ``before_destroy``, while the context is still
+        valid; `destroy_node` runs it too, for a context that was shut down first (then
+        ``before_destroy`` is skipped). Closing twice does nothing more.
+        """
         if self._writer.closed:
             return
         self._writer.close()
-        # After SIGINT the context is already shut down and /rosout is gone: log locally then.
+        # With the context already shut down /rosout is gone: log locally then.
         logger = (self.get_logger() if self.context.ok()
                   else get_logger(f'{self.get_logger().name}.bag'))
         for topic, counts in sorted(self._counts.items()):
@@ -325,25 +319,15 @@ class Recorder(Node):
         logger.info(f'closed {self._writer.path}: {self._writer.message_count} messages in '
                     f'{len(self._writer.files)} file(s)')
 
+    def destroy_node(self) -> None:
+        """Close the bag if it is still open, then destroy the node."""
+        self.close()
+        super().destroy_node()
+
 
 def main(args: list[str] | None = None) -> int:
-    """Run the recorder until SIGINT/SIGTERM; return the process exit code."""
-    rclpy.init(args=args)
-    recorder: Recorder | None = None
-    try:
-        recorder = Recorder()
-        rclpy.spin(recorder)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except FormationKeeperError as exc:
-        get_logger('recorder').error(str(exc))
-        return 1
-    finally:
-        if recorder is not None:
-            recorder.close()
-            recorder.destroy_node()
-        rclpy.try_shutdown()
-    return 0
+    """Run the recorder until SIGINT/SIGTERM; return the process exit code (2: bad parameters)."""
+    return run_node(Recorder, NODE_NAME, args, before_destroy=Recorder.close)
 
 
 if __name__ == '__main__':
