@@ -21,6 +21,8 @@ from formation_keeper.launcher import pick_domain_from  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
+# Simulated seconds of the recorded run.
+RUN_S = 40.0
 DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_BAGTOOLS') or pick_domain_from((44, 47, 50)))
 
 
@@ -35,10 +37,16 @@ def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess[str]:
 
 @pytest.fixture(scope='module')
 def recorded_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """A bag of a 25 s launcher run of the default scenario."""
+    """
+    A bag of a 40 s launcher run of the default scenario.
+
+    Live runs of this scenario have taken 15.6-29.9 s to converge to 5 cm, longer on a loaded
+    machine (one full-suite run measured 0.12 m left after 25 s): 40 s, as the demo runs,
+    leaves the margin a 25 s run did not.
+    """
     bag = tmp_path_factory.mktemp('run') / 'bag'
-    proc = _cli('launch', str(CONFIG), '--duration', '25', '--bag', str(bag),
-                '--domain-id', str(DOMAIN_ID), timeout=120)
+    proc = _cli('launch', str(CONFIG), '--duration', str(RUN_S), '--bag', str(bag),
+                '--domain-id', str(DOMAIN_ID), timeout=150)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     assert (bag / 'metadata.yaml').exists()
     return bag
@@ -81,8 +89,8 @@ def test_analyze_measures_the_run_from_truth(recorded_bag: Path, tmp_path: Path)
     assert metrics['final_range_error_m'] < 0.1
     assert metrics['initial_range_error_m'] > 5.0
     assert metrics['switches'] > 0
-    assert 5.0 < metrics['convergence_time_s'] < 25.0, metrics
-    assert metrics['duration_s'] < 30.0
+    assert 5.0 < metrics['convergence_time_s'] < RUN_S, metrics
+    assert metrics['duration_s'] < RUN_S + 5.0
     assert (tmp_path / 'analysis.png').stat().st_size > 20_000
 
 
