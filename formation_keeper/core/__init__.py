@@ -1,9 +1,12 @@
 """
 Headless core of formation_keeper: numpy/scipy only, never rclpy or message types.
 
-Modules follow the concepts of Cao and Morse (ECC 2007): ``geometry`` (error model, eq. 13 and
-17), ``parameter_set`` (the set of candidate matrices), ``estimator`` (eqs. 25-26),
-``controller`` (eq. 27), ``monitor`` (eqs. 28-29), ``switching`` (dwell-time logic),
-``supervisor`` (their composition), ``gate``, ``noise``, ``scenario``, ``simulate`` and
-``metrics``.
+Modules follow the concepts of Cao and Morse (ECC 2007), one concept each (docs/algorithm.md
+Sec. 12): ``geometry`` (error model, eqs. 13 and 17), ``parameter_set`` (the set P of candidate
+matrices) and ``design`` (P of a configuration), ``estimator`` (E, eqs. 25-26), ``controller``
+(C, eq. 27), ``monitor`` (M, eqs. 28-29), ``switching`` (S), ``discretisation`` (E, C and the
+integrator as one exact row system), ``schedule`` (gain schedules beside S), ``saturation``
+(speed limit and guard), ``links`` (sample intake), ``supervisor`` (their composition); the
+leaves ``types``, ``errors`` and ``config``; and ``gate``, ``noise``, ``scenario``,
+``simulate``, ``metrics``, ``inputlog``, ``linear``.
 """
