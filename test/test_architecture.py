@@ -100,18 +100,14 @@ def _room(module: str) -> str:
     return best
 
 
-def test_the_graph_sees_lazy_and_type_only_imports() -> None:
+def test_the_graph_sees_lazy_and_type_only_imports(tmp_path: Path) -> None:
     """The reader finds imports inside functions and under TYPE_CHECKING (it can fail)."""
     source = ('from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n'
               '    from formation_keeper.core.config import SupervisorConfig\n'
               'def f():\n    from formation_keeper import cli\n')
-    probe = ROOT / 'build' / 'probe_imports.py'
-    probe.parent.mkdir(exist_ok=True)
+    probe = tmp_path / 'probe_imports.py'
     probe.write_text(source)
-    try:
-        found = _imports('formation_keeper.core.probe', probe)
-    finally:
-        probe.unlink()
+    found = _imports('formation_keeper.core.probe', probe)
     assert {'formation_keeper.core.config', 'formation_keeper.cli'} <= found
 
 
@@ -183,8 +179,7 @@ def layout_rows() -> dict[str, set[str]]:
     for room in ROOMS:
         if room in ('formation_keeper', 'formation_keeper.__main__'):
             continue
-        rows[_path(room)] = {_path(r) for r, deps in ROOMS.items()
-                             if room in deps and r not in ('formation_keeper.__main__', room)}
+        rows[_path(room)] = {_path(r) for r, deps in ROOMS.items() if room in deps and r != room}
     return rows
 
 

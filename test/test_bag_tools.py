@@ -89,7 +89,9 @@ def test_analyze_measures_the_run_from_truth(recorded_bag: Path, tmp_path: Path)
     assert metrics['final_range_error_m'] < 0.1
     assert metrics['initial_range_error_m'] > 5.0
     assert metrics['switches'] > 0
-    assert 5.0 < metrics['convergence_time_s'] < RUN_S, metrics
+    # Converged to 0.1 m within 30 s: live demo runs of this config have reached 5 cm in
+    # 15.6-29.9 s. A fixed bound, not the run's length.
+    assert 5.0 < metrics['convergence_time_s'] < 30.0, metrics
     assert metrics['duration_s'] < RUN_S + 5.0
     assert (tmp_path / 'analysis.png').stat().st_size > 20_000
 

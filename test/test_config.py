@@ -121,3 +121,20 @@ def test_cli_reports_bad_config_without_traceback(tmp_path: Path) -> None:
     assert proc.returncode == 2
     assert 'desired_distances' in proc.stderr
     assert 'Traceback' not in proc.stderr
+
+
+def test_loaders_refuse_a_bad_geometry_before_running(tmp_path: Path) -> None:
+    """A co-linear shape is refused, by name, by the sweep's loader and by the launcher."""
+    import yaml
+
+    from formation_keeper.launcher import EXIT_BAD_CONFIG, run_launch
+    from formation_keeper.sweep import BaseScenario
+    doc = yaml.safe_load((ROOT / 'config' / 'default.yaml').read_text())
+    doc['/**/supervisor']['ros__parameters']['nominal_neighbor_positions'] = [
+        0.0, 0.0, 1.0, 1.0, 2.0, 2.0]
+    bad = tmp_path / 'colinear.yaml'
+    bad.write_text(yaml.safe_dump(doc))
+    ScenarioFile.load(bad)            # the values alone are valid ...
+    with pytest.raises(ConfigError, match='nominal_neighbor_positions'):
+        BaseScenario.from_file(bad)   # ... the geometry is not
+    assert run_launch(bad, duration=1.0, record=False) == EXIT_BAD_CONFIG

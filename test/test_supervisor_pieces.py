@@ -119,16 +119,20 @@ def test_no_switch_when_the_current_estimate_is_best() -> None:
     assert logic.switches == 0
 
 
-def _rhs_composed(sup: Supervisor, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
+def _rhs_composed(cfg: SupervisorConfig, g_hat: np.ndarray, e: np.ndarray):  # type: ignore[no-untyped-def]
     """
-    The 17 ODEs of docs/algorithm.md Sec. 3 composed from the pieces the Supervisor is built from.
+    The 17 ODEs of docs/algorithm.md Sec. 3 composed from the named pieces, built from ``cfg``.
 
     E (``MultiEstimator.derivative``, eqs. 25-26), C (``CertaintyEquivalenceController.rate``,
-    eq. 27), the integrator (eq. 11) and M (``Monitor.phi``/``Monitor.derivative``, eq. 28):
-    what the fused row system must reproduce.
+    eq. 27), the integrator (eq. 11) and M (``Monitor.phi``/``Monitor.derivative``, eq. 28),
+    each made here from the configuration's constants, not taken from the Supervisor under test:
+    what its fused row system must reproduce.
     """
-    est, ctrl, mon = sup.estimator, sup.controller, sup.monitor
-    m = sup.n_e
+    f, k = double_pole_gains(1.5 * cfg.estimator_margin)
+    m = 2 if cfg.n == 2 else cfg.n - 1
+    est = MultiEstimator(m, f)
+    ctrl = CertaintyEquivalenceController(k)
+    mon = Monitor(m, cfg.convergence_rate)
 
     def rhs(t: float, s: np.ndarray) -> np.ndarray:
         z1, z2 = s[:2 * m].reshape(m, 2), s[2 * m:2 * m + 4].reshape(2, 2)
@@ -158,7 +162,7 @@ def test_composed_pieces_are_the_papers_17_odes() -> None:
         by_hand = np.concatenate([(z1 @ a + np.outer(e, f)).ravel(),
                                   (z2 @ a + np.outer(u, C)).ravel(), u,
                                   (-2 * lam0 * w + np.outer(phi, phi)).ravel()])
-        np.testing.assert_allclose(_rhs_composed(sup, g_hat, e)(0.0, s), by_hand,
+        np.testing.assert_allclose(_rhs_composed(cfg, g_hat, e)(0.0, s), by_hand,
                                    rtol=1e-12, atol=1e-12)
 
 
@@ -182,7 +186,7 @@ def test_sampled_data_integration_matches_a_fine_ode_solution() -> None:
     t = 0.0
     for tick in range(1, 26):
         t_new = tick * 0.02 + (0.003 if tick % 3 else 0.0)  # irregular steps
-        sol = solve_ivp(_rhs_composed(sup, sup.g_hat, e), (t, t_new), state, rtol=1e-12,
+        sol = solve_ivp(_rhs_composed(cfg, sup.g_hat, e), (t, t_new), state, rtol=1e-12,
                         atol=1e-14, method='DOP853')
         state = sol.y[:, -1]
         for i in range(3):
@@ -248,25 +252,41 @@ def test_jittered_steps_use_an_exact_taylor_correction() -> None:
                 np.testing.assert_allclose(tr.step[:, 6 + j], t_mat[:, 0] - t_mat[:, 2],
                                            atol=1e-13)
                 np.testing.assert_allclose(tr.step[:, 9 + j], t_mat[:, 3], atol=1e-13)
-            np.testing.assert_allclose(tr.sat_both[:, 3:], expm(sat * h), atol=1e-13)
+            sat_full = expm(sat * h)
+            np.testing.assert_allclose(tr.sat_half, expm(sat * h / 2), atol=1e-13)
+            np.testing.assert_allclose(tr.sat_step[:, :2], sat_full[:, :2], atol=1e-13)
+            # phi = z_2 b of the saturated row at h/2 and h.
+            np.testing.assert_allclose(tr.sat_step[:, 2], expm(sat * h / 2)[:, 0], atol=1e-13)
+            np.testing.assert_allclose(tr.sat_step[:, 3], sat_full[:, 0], atol=1e-13)
         far = gains.transition(0.5)
         np.testing.assert_allclose(far.step[:, :6], expm(mat * 0.5), atol=1e-12)
 
 
 def test_row_generator_is_assembled_from_the_pieces() -> None:
-    """The generator M maps each basis row as E's derivative and C's row rate do (§9.2)."""
+    """The generator M is the block matrix of docs/algorithm.md Sec. 9.2, and eq. 27 in rows."""
     cfg = SupervisorConfig.from_params(TRIANGLE)
     sup = Supervisor(cfg)
     rng = np.random.default_rng(8)
-    for gains in (sup.coarse, sup.fine):
+    for gains, margin in ((sup.coarse, cfg.estimator_margin), (sup.fine,
+                                                                 cfg.fine_estimator_margin)):
         assert gains is not None
-        mat = gains.mats[0]
-        est, ctrl = gains.estimator, gains.controller
-        x = rng.standard_normal(6)
-        w, eps, z2 = x[0:2], x[2], x[3:5]
-        u = float((w + z2) @ ctrl.k)
-        dw, dz2 = est.derivative(w[None, :], z2[None, :], np.array([eps]), np.array([u]))
-        np.testing.assert_allclose(x @ mat, [*dw[0], 0.0, *dz2[0], u], atol=1e-12)
+        f, k = double_pole_gains(1.5 * margin)
+        a = A0 - np.outer(B, f)
+        kc = np.outer(k, C)
+        block = np.zeros((6, 6))          # rows/columns: z_1 (2), e (1), z_2 (2), u_0 (1)
+        block[0:2, 0:2], block[0:2, 3:5], block[0:2, 5] = a, kc, k
+        block[2, 0:2] = f
+        block[3:5, 3:5], block[3:5, 5] = a + kc, k
+        np.testing.assert_allclose(gains.mats[0], block, atol=1e-14)
+        sat = np.zeros((3, 3))
+        sat[0:2, 0:2], sat[2, 0:2] = a, C
+        np.testing.assert_allclose(gains.mats[1], sat, atol=1e-14)
+        # Eq. 27 written as the paper does equals its row form (W = G^+ Z_1).
+        g = rng.standard_normal((3, 2))
+        z1, z2 = rng.standard_normal((3, 2)), rng.standard_normal((2, 2))
+        ctrl = gains.controller
+        np.testing.assert_allclose(ctrl.rate(g, z1, z2),
+                                   ctrl.row_rate(np.linalg.pinv(g) @ z1, z2), atol=1e-12)
 
 
 def test_start_and_resume_set_the_readout_along_b() -> None:
@@ -297,3 +317,51 @@ def test_links_error_is_the_geometry_error_vector() -> None:
         for i, y in enumerate(ranges):
             assert links.offer(i, 0.1, float(y)) == 'accepted'
         np.testing.assert_allclose(links.error(), error_vector(ranges, desired), rtol=1e-13)
+
+
+def test_input_log_round_trip_and_malformed_records() -> None:
+    """encode/decode of the input log are inverse; a malformed record is refused by name."""
+    from formation_keeper.core.errors import FormationKeeperError
+    from formation_keeper.core.inputlog import decode_inputs, encode_inputs
+    from formation_keeper.core.types import Status
+    samples = [(0, 1.25, 3.5, 1.2), (2, 1.26, float('nan'), 0.0)]
+    for status in Status:
+        data = encode_inputs(1.3, 7, [0.1, -0.2], status, samples)
+        tick = decode_inputs(data)
+        assert (tick.t, tick.tick, tick.velocity, tick.status) == (1.3, 7, (0.1, -0.2), status)
+        assert tick.samples[0] == samples[0] and tick.samples[1][:2] == samples[1][:2]
+        assert math.isnan(tick.samples[1][2])
+    assert decode_inputs(encode_inputs(0.0, 0, [0, 0], 'bogus', [])).status == 'unknown'
+    with pytest.raises(FormationKeeperError, match='too short'):
+        decode_inputs([0.0, 1.0])
+    with pytest.raises(FormationKeeperError, match='does not hold'):
+        decode_inputs(encode_inputs(0.0, 0, [0, 0], Status.OK, samples)[:-1])
+
+
+def test_clearing_reset_clears_every_counter() -> None:
+    """reset(clear_counters=True) zeroes time resets, guard brakes, mode changes, link books."""
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.saturation import CommandLimiter
+    from formation_keeper.core.simulate import simulate
+    f = ScenarioFile.load('config/default.yaml')
+    sup = Supervisor(f.supervisor)
+    simulate(f.scenario, f.supervisor, 30.0, controller=sup)
+    sup.update(1.0)                               # time went backwards
+    assert sup.time_resets == 1 and sup.mode_changes == 1 and sup.links[0].accepted > 0
+    sup.reset()
+    assert (sup.time_resets, sup.mode_changes) == (1, 1)
+    sup.reset(clear_counters=True)
+    assert (sup.time_resets, sup.guard_brakes, sup.mode_changes) == (0, 0, 0)
+    assert sup.links[0].accepted == 0 and not sup.fine_mode
+    # The guard's brake count, the same way.
+    limiter = CommandLimiter(1.0, 0.1, 0.2)
+    fast = np.array([3.0, 0.0])
+    for t, e in ((0.0, 1.0), (0.2, 2.0)):
+        assert limiter.limit(fast, fast)[1]
+        limiter.observe(t, True, np.array([e]))
+    assert limiter.armed and limiter.brakes == 1
+    np.testing.assert_allclose(limiter.limit(fast, fast)[0], 0.2 * fast)
+    limiter.reset()
+    assert limiter.brakes == 1 and not limiter.armed
+    limiter.reset(clear_counters=True)
+    assert limiter.brakes == 0

@@ -34,6 +34,7 @@ from formation_keeper.core.config import (
 )
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.inputlog import decode_inputs, Tick
+from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.supervisor import Supervisor
 from formation_keeper.core.types import Status, Verdict
 
@@ -61,6 +62,7 @@ class ReplayResult:
     verdicts: list[tuple[int, float, float, str]]
     source: str
     summary: dict[str, Any] = field(default_factory=dict)
+    pset: ParameterSet | None = None     # the replayed supervisor's parameter set P
 
 
 def _topic(topics: Iterable[str], suffix: str) -> str | None:
@@ -197,7 +199,7 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
         summary['max_command_difference_mps'] = diff
         summary['reproduced'] = bool(diff <= REPRODUCTION_TOLERANCE)
     return ReplayResult(t, vel, recorded, status, g_hat, mon, e, e_hat, switches, verdicts,
-                        source, summary)
+                        source, summary, sup.pset)
 
 
 def write_replay(result: ReplayResult, out: str | Path) -> list[Path]:

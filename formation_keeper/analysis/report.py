@@ -20,9 +20,9 @@ from numpy.typing import NDArray
 
 from formation_keeper.analysis.replay import _topic, replay, ReplayResult, supervisor_params
 from formation_keeper.core.config import SUPERVISOR_PARAMETERS, SupervisorConfig
-from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
+from formation_keeper.core.types import Verdict
 
 FloatArray = NDArray[np.float64]
 _KEYS = {spec.name for spec in SUPERVISOR_PARAMETERS}
@@ -108,8 +108,8 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     switches = len(replayed.switch_times) if replayed else 0
     gated = replayed.summary['gated'] if replayed else 0
     in_set = True
-    if replayed is not None:
-        pset = parameter_set_for(cfg)
+    if replayed is not None and replayed.pset is not None:
+        pset = replayed.pset
         uniq = np.unique(replayed.g_hat, axis=0)
         in_set = all(pset.in_cover(g.reshape(-1, 2)) for g in uniq)
     # Times in metrics.json count from the start of the run, as in simulate.
@@ -126,11 +126,12 @@ def analyze(bag: str | Path, out: str | Path, params_file: str | Path | None = N
     if replayed is not None and agent0 is not None and neighbors is not None:
         residuals = []
         for link, ts, y, verdict in replayed.verdicts:
-            if verdict == 'invalid' or not t[0] <= ts <= t[-1]:
+            if verdict == Verdict.INVALID or not t[0] <= ts <= t[-1]:
                 continue
             p0 = _interp(np.array([ts]), t, agent0)[0]
             pi = _interp(np.array([ts]), t, neighbors[:, link, :])[0]
-            residuals.append((link, ts, y - float(np.hypot(*(pi - p0))), verdict == 'gated'))
+            residuals.append((link, ts, y - float(np.hypot(*(pi - p0))),
+                              verdict == Verdict.GATED))
     plot_analysis(out / 'analysis.png', t, err, agent0, neighbors, replayed, residuals,
                   threshold, names, source)
     return metrics

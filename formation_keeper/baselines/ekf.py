@@ -106,7 +106,7 @@ from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.geometry import g_matrix, nominal_geometry
-from formation_keeper.core.types import Command, Status
+from formation_keeper.core.types import Command, Status, Verdict
 
 FloatArray = NDArray[np.float64]
 
@@ -379,7 +379,7 @@ class EkfController:
         """Offer one range sample of ``link`` taken at ``t``; update the bank with it."""
         if not math.isfinite(value) or not self.min_range <= value <= self.max_range \
                 or not math.isfinite(t) or not 0 <= link < self.n:
-            return 'invalid'
+            return Verdict.INVALID
         if self.started and t < self.t - 1.0:
             self.resets += 1
             self._reset()
@@ -387,7 +387,7 @@ class EkfController:
         if not self.started:
             if np.all(np.isfinite(self.held)):
                 self._start(t)
-            return 'accepted'
+            return Verdict.ACCEPTED
         self._predict(t)  # an out-of-order sample is used as if taken now
         if self._update(link, value):
             self._gated[link] = 0

@@ -68,7 +68,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
-from formation_keeper.core.types import Command, Status
+from formation_keeper.core.types import Command, Status, Verdict
 
 FloatArray = NDArray[np.float64]
 
@@ -162,9 +162,9 @@ class ExtremumSeekingController:
     def add_range(self, link: int, t: float, value: float) -> str:
         """Hold the latest valid range of ``link``."""
         if not math.isfinite(value) or value <= 0.0:
-            return 'invalid'
+            return Verdict.INVALID
         self.held[link] = value
-        return 'accepted'
+        return Verdict.ACCEPTED
 
     def _dither(self, tick: int) -> FloatArray:
         angle = 2.0 * math.pi * (tick % self.samples) / self.samples

@@ -24,8 +24,8 @@ class CertaintyEquivalenceController:
         self.k = np.asarray(k, dtype=float)
 
     def rate(self, g_hat: FloatArray, z1: FloatArray, z2: FloatArray) -> FloatArray:
-        """``u`` of eq. 27."""
-        return self.row_rate(np.linalg.pinv(g_hat) @ z1, z2)
+        """``u`` of eq. 27, as the paper writes it."""
+        return np.linalg.pinv(g_hat) @ ((z1 + g_hat @ z2) @ self.k)
 
     def row_rate(self, w: FloatArray, z2: FloatArray) -> FloatArray:
         """
@@ -33,6 +33,6 @@ class CertaintyEquivalenceController:
 
         ``Ĝ^+ Ĝ = I`` (``Ĝ`` has full column rank), so ``Ĝ^+ (Z_1 + Ĝ Z_2) k = (W + Z_2) k``:
         ``Ĝ`` enters only through ``W``, which is what lets one row system serve every
-        estimate (docs/algorithm.md Sec. 9). ``w`` and ``z2`` may be single rows.
+        estimate (docs/algorithm.md Sec. 9.2). ``w`` and ``z2`` may be single rows.
         """
         return (w + z2) @ self.k

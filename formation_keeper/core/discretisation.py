@@ -8,7 +8,8 @@ system. ``Ĝ`` enters it only as a left factor (:meth:`CertaintyEquivalenceContr
 ``W = Ĝ^+ Z_1`` obey the same equation as the rows of ``Z_1``, and then
 ``Z_2' = Z_2 (A + k c) + W k c`` and ``u_0' = (W + Z_2) k``. So the row
 
-    ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``  (:data:`W`, :data:`EPS`, :data:`Z2`, :data:`U0`)
+    ``x = [w (1 x 2), eps, z_2 (1 x 2), u_0]``  (:data:`ROW_Z1`, :data:`ROW_E`, :data:`ROW_Z2`,
+    :data:`ROW_U0`)
 
 obeys ``x' = x M`` with one 6 x 6 generator ``M`` for every ``Ĝ``: :func:`row_generator`
 assembles it from E's :meth:`~formation_keeper.core.estimator.MultiEstimator.derivative` and
@@ -16,11 +17,11 @@ C's :meth:`~formation_keeper.core.controller.CertaintyEquivalenceController.row_
 applying them to the basis rows. A row of ``Z_1`` with its ``e_i`` uses the first three
 columns; the two rows of ``[Ĝ^+ Z_1 | Ĝ^+ e]`` with ``Z_2`` and ``u_0`` use all six. The
 transition ``T(h) = exp(M h)`` is cached per step length, so a switch of ``Ĝ`` costs nothing
-(docs/algorithm.md Sec. 9).
+(docs/algorithm.md Secs. 9.2-9.3).
 
 When the speed limit binds, ``Z_2`` is driven by the rate actually applied, ``ubar``
-(docs/algorithm.md Sec. 6): the saturated row system ``[z_2, ubar]`` with ``z_2' = z_2 A + ubar c``
-(:func:`saturated_generator`).
+(docs/algorithm.md Sec. 9.5): the saturated row system ``[z_2, ubar]`` with
+``z_2' = z_2 A + ubar c`` (:func:`saturated_generator`).
 
 :class:`Gains` is one set of design constants (lambda, lambda_0) with its E, C and cached
 transitions; the gain schedule (:mod:`formation_keeper.core.schedule`) chooses among them.
@@ -39,7 +40,6 @@ from scipy.linalg import expm
 from formation_keeper.core.controller import CertaintyEquivalenceController
 from formation_keeper.core.estimator import MultiEstimator
 from formation_keeper.core.linear import B, double_pole_gains
-from formation_keeper.core.monitor import quadrature
 
 FloatArray = NDArray[np.float64]
 
@@ -55,24 +55,20 @@ TAYLOR_TERMS = 12
 
 # The row state of the fused system: a row of Ĝ^+ Z_1 (or of Z_1), the held row of Ĝ^+ e (or
 # e_i), a row of Z_2, a component of u_0.
-W = slice(0, 2)
-EPS = 2
-W_EPS = slice(0, 3)     # [w, eps]: the part a row of Z_1 with its e_i fills
-Z2 = slice(3, 5)
-U0 = 5
+ROW_Z1 = slice(0, 2)
+ROW_E = 2
+ROW_Z1_E = slice(0, 3)  # [z_1, e]: the part a row of Z_1 with its e_i fills
+ROW_Z2 = slice(3, 5)
+ROW_U0 = 5
 ROW_DIM = 6
 # The saturated row system: a row of Z_2 and a component of the applied rate ubar.
 SAT_Z2 = slice(0, 2)
 SAT_UBAR = 2
 SAT_DIM = 3
-# Columns of RowTransition.step: x(h), then phi (eq. 28) at 0, h/2, h of a row of Z_1 with its
-# e_i (Z_1 b - e), then of a controller row (Z_2 b).
-STEP_STATE = slice(0, ROW_DIM)
+# Columns of RowTransition.step: x(h) (the first ROW_DIM), then phi (eq. 28) at 0, h/2, h of a
+# row of Z_1 with its e_i (Z_1 b - e), then of a controller row (Z_2 b).
 STEP_PHI_Z1 = slice(ROW_DIM, ROW_DIM + 3)
 STEP_PHI_Z2 = slice(ROW_DIM + 3, ROW_DIM + 6)
-# Columns of RowTransition.sat_both: S(h/2), then S(h), each SAT_DIM wide.
-SAT_HALF = slice(0, SAT_DIM)
-SAT_FULL = slice(SAT_DIM, 2 * SAT_DIM)
 # Columns of RowTransition.sat_step: z_2(h), then phi = z_2 b at h/2 and h.
 SAT_STEP_Z2 = slice(0, 2)
 SAT_STEP_PHI = slice(2, 4)
@@ -81,14 +77,14 @@ SAT_STEP_PHI = slice(2, 4)
 def row_derivative(estimator: MultiEstimator, controller: CertaintyEquivalenceController,
                    x: FloatArray) -> FloatArray:
     """``x'`` of one row ``x = [w, eps, z_2, u_0]`` (eqs. 25-27 and 11 in row form)."""
-    w, eps, z2 = x[W], x[EPS], x[Z2]
+    w, eps, z2 = x[ROW_Z1], x[ROW_E], x[ROW_Z2]
     u = controller.row_rate(w, z2)                            # eq. 27
     dw, dz2 = estimator.derivative(w[None, :], z2[None, :], np.array([eps]),
                                    np.array([u]))           # eqs. 25-26
     out = np.zeros(ROW_DIM)
-    out[W] = dw[0]
-    out[Z2] = dz2[0]
-    out[U0] = u                                               # eq. 11
+    out[ROW_Z1] = dw[0]
+    out[ROW_Z2] = dz2[0]
+    out[ROW_U0] = u                                               # eq. 11
     return out
 
 
@@ -126,10 +122,10 @@ def phi_selectors() -> tuple[FloatArray, FloatArray, FloatArray]:
     row give ``z_2 b`` (:meth:`Monitor.phi <formation_keeper.core.monitor.Monitor.phi>`).
     """
     s_z1 = np.zeros(ROW_DIM)
-    s_z1[W] = B
-    s_z1[EPS] = -1.0
+    s_z1[ROW_Z1] = B
+    s_z1[ROW_E] = -1.0
     s_z2 = np.zeros(ROW_DIM)
-    s_z2[Z2] = B
+    s_z2[ROW_Z2] = B
     s_sat = np.zeros(SAT_DIM)
     s_sat[SAT_Z2] = B
     return s_z1, s_z2, s_sat
@@ -152,10 +148,8 @@ class RowTransition:
 
     step: FloatArray       # [T(h) | phi_z1 at 0, h/2, h | phi_z2 at 0, h/2, h], 6 x 12
     half: FloatArray       # T(h/2), 6 x 6, row convention x(t) = x(0) T(t)
-    sat_both: FloatArray   # [S(h/2) | S(h)] of the saturated row system [z_2, ubar], 3 x 6
+    sat_half: FloatArray   # S(h/2) of the saturated row system [z_2, ubar], 3 x 3
     sat_step: FloatArray   # [z_2 columns of S(h) | phi columns at h/2, h], 3 x 4
-    weights: FloatArray    # Simpson weights at 0, h/2, h with the forgetting folded in
-    decay: float           # exp(-2 lambda_0 h)
 
 
 class Gains:
@@ -163,7 +157,8 @@ class Gains:
     One set of design constants and everything derived from it: E, C, generators, transitions.
 
     ``margin`` is lambda (eqs. 25-27: f and k with double poles at ``-POLE_FACTOR lambda``),
-    ``rate`` is lambda_0 (the monitor's forgetting, eq. 28), ``h0`` the nominal control period.
+    ``rate`` is the lambda_0 of this design (the monitor's forgetting while these gains are in
+    use, eq. 28; the monitor holds the one in use), ``h0`` the nominal control period.
     """
 
     def __init__(self, n_e: int, margin: float, rate: float, h0: float) -> None:
@@ -200,7 +195,7 @@ class Gains:
         if h != self.h0 and abs(delta) * self.mat_norm <= TAYLOR_RADIUS:
             base = self.transition(self.h0)
             tr = self._make(h, base.half @ expm_taylor(mat, delta),
-                            base.sat_both[:, SAT_HALF] @ expm_taylor(sat, delta))
+                            base.sat_half @ expm_taylor(sat, delta))
         else:
             tr = self._make(h, expm(mat * (0.5 * h)), expm(sat * (0.5 * h)))
         if h == self.h0:
@@ -212,7 +207,6 @@ class Gains:
         return tr
 
     def _make(self, h: float, half: FloatArray, sat_half: FloatArray) -> RowTransition:
-        weights, decay = quadrature(self.rate, h)
         full = half @ half
         # The monitor's phi (eq. 28) at 0, h/2 and h is linear in the row state, and its
         # columns follow T(h): one product gives x(h) and phi at the three Simpson nodes.
@@ -222,5 +216,4 @@ class Gains:
         phi_z2 = np.column_stack([m @ s_z2 for m in nodes])
         sat_full = sat_half @ sat_half
         sat_step = np.column_stack([sat_full[:, SAT_Z2], sat_half @ s_sat, sat_full @ s_sat])
-        return RowTransition(np.hstack([full, phi_z1, phi_z2]), half,
-                             np.hstack([sat_half, sat_full]), sat_step, weights, decay)
+        return RowTransition(np.hstack([full, phi_z1, phi_z2]), half, sat_half, sat_step)

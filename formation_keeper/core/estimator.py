@@ -48,7 +48,7 @@ class MultiEstimator:
         """
         Set ``Z_1`` in place so that ``Z_1 b = e`` (the readout of eq. 25 equals the error).
 
-        Used at the start and after an outage (docs/algorithm.md Sec. 9): it changes ``Z_1``
+        Used at the start and after an outage (docs/algorithm.md Secs. 9.7-9.8): it changes ``Z_1``
         only along ``b``, so ``R = Z_1 + G Z_2 - Q`` loses the part that ``e`` already tells.
         """
         z1 += np.outer(e - z1 @ B, B) / float(B @ B)

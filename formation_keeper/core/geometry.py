@@ -3,8 +3,9 @@ The error model: from ranges to the error vector ``e`` and the matrix ``G`` (eqs
 
 For n >= 3 neighbours the squared-range errors are differenced against the last neighbour so that
 the unknown ``||x_0 - x*||^2`` cancels and ``e = G (x_0 - x*)`` holds exactly without errors
-(eq. 13, docs/algorithm.md Sec. 7). For n = 2 no differencing is possible: ``e = [e_1, e_2]`` and
-``e = G x̄_0 + ||x̄_0||^2 1`` (eqs. 17-18), which is why n = 2 only works near the target.
+(eq. 13, docs/algorithm.md Secs. 2 and 7). For n = 2 no differencing is possible:
+``e = [e_1, e_2]`` and ``e = G x̄_0 + ||x̄_0||^2 1`` (eqs. 17-18), which is why n = 2 only works
+near the target.
 
 Frame note: agent 0 commands its velocity in its own frame, rotated by ``phi`` relative to the
 formation frame, so the matrix the controller faces is ``G_f R(phi)`` where ``G_f`` is built from
@@ -47,7 +48,7 @@ def g_matrix(neighbors: FloatArray, target: FloatArray | None = None) -> FloatAr
     """
     Return ``G`` for neighbour positions ``neighbors`` (n x 2).
 
-    n >= 3: rows ``2 (x_n - x_i)^T`` for i < n (eq. 13 and docs/algorithm.md Sec. 7).
+    n >= 3: rows ``2 (x_n - x_i)^T`` for i < n (eq. 13, docs/algorithm.md Secs. 2, 7).
     n = 2: rows ``2 (x* - x_i)^T`` (eq. 17); ``target`` is required.
     """
     x = np.asarray(neighbors, dtype=float)
@@ -60,7 +61,7 @@ def g_matrix(neighbors: FloatArray, target: FloatArray | None = None) -> FloatAr
 
 def error_vector(ranges: FloatArray, desired: FloatArray) -> FloatArray:
     """
-    Return ``e`` from ranges ``y`` and desired distances ``d`` (eq. 7, docs/algorithm.md Sec. 7).
+    Return ``e`` from ranges ``y`` and desired distances ``d`` (eq. 7, algorithm.md §2, §7).
 
     ``e_i = y_i^2 - d_i^2``; for n >= 3 the result is ``[e_i - e_n]_{i<n}``.
     """

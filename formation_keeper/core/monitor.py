@@ -10,7 +10,7 @@ The monitor M (eqs. 28-29).
 Only the blocks ``W_12`` and ``W_22`` move the minimiser; ``tr W_11`` is a common offset, kept for
 reporting the monitoring signal itself.
 
-In sampled time (docs/algorithm.md Sec. 9) ``W`` is advanced over a step ``h`` by Simpson's rule
+In sampled time (docs/algorithm.md Sec. 9.4) ``W`` is advanced over a step ``h`` by Simpson's rule
 on the exact trajectory of ``phi``, with the forgetting folded into the weights:
 
 .. math::
@@ -18,11 +18,14 @@ on the exact trajectory of ``phi``, with the forgetting folded into the weights:
     W(h) = e^{-2 \lambda_0 h} W(0) + \frac{h}{6} \left( e^{-2 \lambda_0 h} \phi_0 \phi_0^T
            + 4 e^{-\lambda_0 h} \phi_{h/2} \phi_{h/2}^T + \phi_h \phi_h^T \right),
 
-an error of O(h^5) per step (:func:`quadrature`, :meth:`Monitor.accumulate`).
+an error of O(h^5) per step (:func:`quadrature`, :meth:`Monitor.accumulate`). The monitor owns
+``W``, its forgetting rate ``lambda_0`` (which a gain schedule may change,
+:mod:`formation_keeper.core.schedule`) and the weights, cached per step length.
 """
 
 from __future__ import annotations
 
+from collections import OrderedDict
 import math
 
 import numpy as np
@@ -32,6 +35,9 @@ from formation_keeper.core.linear import B
 from formation_keeper.core.parameter_set import objective
 
 FloatArray = NDArray[np.float64]
+
+# Step lengths whose Simpson weights are kept (timer jitter makes many distinct steps).
+QUADRATURE_CACHE_SIZE = 32
 
 
 def quadrature(lambda0: float, h: float) -> tuple[FloatArray, float]:
@@ -47,12 +53,24 @@ def quadrature(lambda0: float, h: float) -> tuple[FloatArray, float]:
 
 
 class Monitor:
-    """Holds ``W`` ((n_e + 2) x (n_e + 2), symmetric) and evaluates ``mu_P``."""
+    """Holds ``W`` ((n_e + 2) x (n_e + 2), symmetric) and ``lambda_0``; evaluates ``mu_P``."""
 
     def __init__(self, n_e: int, lambda0: float) -> None:
         self.n_e = n_e
-        self.lambda0 = lambda0
+        self._quadrature: OrderedDict[float, tuple[FloatArray, float]] = OrderedDict()
+        self._lambda0 = lambda0
         self.w = np.zeros((n_e + 2, n_e + 2))
+
+    @property
+    def lambda0(self) -> float:
+        """The forgetting rate ``lambda_0`` of eq. 28."""
+        return self._lambda0
+
+    @lambda0.setter
+    def lambda0(self, value: float) -> None:
+        if value != self._lambda0:
+            self._lambda0 = value
+            self._quadrature.clear()
 
     def phi(self, z1: FloatArray, z2: FloatArray, e: FloatArray) -> FloatArray:
         """``phi`` of eq. 28."""
@@ -60,14 +78,21 @@ class Monitor:
 
     def derivative(self, w: FloatArray, phi: FloatArray) -> FloatArray:
         """Right-hand side of eq. 28."""
-        return -2.0 * self.lambda0 * w + np.outer(phi, phi)
+        return -2.0 * self._lambda0 * w + np.outer(phi, phi)
 
-    def accumulate(self, phis: FloatArray, weights: FloatArray, decay: float) -> None:
+    def accumulate(self, phis: FloatArray, h: float) -> None:
         """
-        Advance ``W`` in place over one step (eq. 28 by :func:`quadrature`'s Simpson rule).
+        Advance ``W`` in place over a step ``h`` (eq. 28 by :func:`quadrature`'s Simpson rule).
 
         ``phis`` holds ``phi`` at ``0, h/2, h`` as its three columns, one row per component.
         """
+        cache = self._quadrature
+        q = cache.get(h)
+        if q is None:
+            q = cache[h] = quadrature(self._lambda0, h)
+            if len(cache) > QUADRATURE_CACHE_SIZE:
+                cache.popitem(last=False)
+        weights, decay = q
         w = self.w
         w *= decay
         w += (phis * weights) @ phis.T

@@ -327,11 +327,10 @@ def geometry_tolerance_radius(geometry: NominalGeometry, tolerance: float) -> fl
     return 2.0 * math.sqrt(2.0) * (target_move + tolerance)
 
 
-def build_parameter_set(geometry: NominalGeometry, nominal_heading: float = 0.0,
-                        heading_uncertainty: float = math.pi,
-                        geometry_tolerance: float = 0.05, ball_margin: float = 0.5,
-                        mode: str = 'heading_cover', ball_centers: Sequence[float] = (),
-                        ball_radii: Sequence[float] = ()) -> ParameterSet:
+def build_parameter_set(geometry: NominalGeometry, *, nominal_heading: float,
+                        heading_uncertainty: float, geometry_tolerance: float,
+                        ball_margin: float, mode: str, ball_centers: Sequence[float],
+                        ball_radii: Sequence[float]) -> ParameterSet:
     """
     Build P for a nominal geometry; raise :class:`ConfigError` naming the parameter at fault.
 

@@ -3,7 +3,7 @@ The actuator side of a tick: the speed limit and the saturation guard (beyond th
 
 :meth:`CommandLimiter.limit` turns the controller's new command ``u_0`` into the command the
 robot gets: scaled to ``max_speed`` when it is faster (the estimator is then driven by the rate
-actually applied, docs/algorithm.md Sec. 6), or cut by the guard.
+actually applied, docs/algorithm.md Sec. 9.5), or cut by the guard.
 
 The guard, a two-state machine (*watching*, *armed*): at a constant saturated velocity the
 applied rate is zero, so the estimator receives no excitation; the monitoring signals of ``G``
@@ -32,11 +32,12 @@ class CommandLimiter:
         self.max_speed = max_speed
         self.guard_time = guard_time
         self.guard_factor = guard_factor
-        self.brakes = 0
-        self.reset()
+        self.reset(clear_counters=True)
 
-    def reset(self) -> None:
-        """Back to *watching*, nothing saturated (the brake count survives)."""
+    def reset(self, clear_counters: bool = False) -> None:
+        """Back to *watching*, nothing saturated; the brake count survives unless asked."""
+        if clear_counters:
+            self.brakes = 0
         self.armed = False
         self._since = math.nan
         self._error_at_start = math.inf

@@ -10,16 +10,13 @@ supervisor does not know. Commands are held between control ticks (zero-order ho
 from __future__ import annotations
 
 import math
-from typing import Sequence, TYPE_CHECKING
+from typing import Sequence
 
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_keeper.core.config import ScenarioConfig
+from formation_keeper.core.config import ScenarioConfig, SupervisorConfig
 from formation_keeper.core.geometry import cross2, rotation
-
-if TYPE_CHECKING:
-    from formation_keeper.core.config import SupervisorConfig
 
 FloatArray = NDArray[np.float64]
 
@@ -97,7 +94,7 @@ def formation_scenario(shape: FloatArray, target: FloatArray, *, orientation: fl
                        start_distance: float = 8.0, start_bearing: float = 0.0,
                        heading: float = 0.0, scenario_overrides: dict | None = None,
                        supervisor_overrides: dict | None = None
-                       ) -> tuple[ScenarioConfig, 'SupervisorConfig']:
+                       ) -> tuple[ScenarioConfig, SupervisorConfig]:
     """
     Build a consistent (truth, supervisor) pair from a formation-frame shape and target.
 
@@ -105,8 +102,6 @@ def formation_scenario(shape: FloatArray, target: FloatArray, *, orientation: fl
     desired distances are exact (no miss-alignment) unless overridden. Agent 0 starts at
     ``start`` (world) or ``start_distance`` m from the target at ``start_bearing`` (rad).
     """
-    from formation_keeper.core.config import SupervisorConfig
-
     shape = np.asarray(shape, dtype=float)
     target = np.asarray(target, dtype=float)
     rot = rotation(orientation)

@@ -37,17 +37,26 @@ class GainSchedule(Protocol):
 
     @property
     def changes(self) -> int:
-        """How many times the gains have changed since construction."""
+        """How many times the gains have changed (since construction or a clearing reset)."""
 
-    def reset(self) -> None:
-        """Back to the initial gains (the change count survives)."""
+    @property
+    def modes(self) -> dict[str, Gains]:
+        """Every set of gains the schedule may use, by name; ``coarse`` is the paper's."""
+
+    @property
+    def mode(self) -> str:
+        """The name of the gains in use (a key of :attr:`modes`)."""
+
+    def reset(self, clear_counters: bool = False) -> None:
+        """Back to the initial gains; the change count survives unless asked."""
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
         """
         Advance by one step ``h`` ending at ``t``; return whether the gains changed.
 
         ``offset`` is ``Ĝ^+ e``, the estimate of agent 0's offset from its target (eq. 13:
-        ``e = G x̄_0`` without errors); ``saturated`` whether the last step's command was.
+        ``e = G x̄_0`` without errors). ``saturated`` is the saturation flag of the tick before
+        this one (the supervisor's, as it stood when the step began), not of this step.
         """
 
 
@@ -69,7 +78,17 @@ class FixedGains:
         """Always 0."""
         return 0
 
-    def reset(self) -> None:
+    @property
+    def modes(self) -> dict[str, Gains]:
+        """The one set of gains, ``coarse``."""
+        return {'coarse': self._gains}
+
+    @property
+    def mode(self) -> str:
+        """Always ``coarse``."""
+        return 'coarse'
+
+    def reset(self, clear_counters: bool = False) -> None:
         """Nothing to reset."""
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
@@ -111,8 +130,20 @@ class FineModeSchedule:
         """Entries into and exits from the fine mode."""
         return self._changes
 
-    def reset(self) -> None:
-        """Back to the coarse gains, the filter empty."""
+    @property
+    def modes(self) -> dict[str, Gains]:
+        """``coarse`` (the paper's gains) and ``fine``."""
+        return {'coarse': self.coarse, 'fine': self.fine}
+
+    @property
+    def mode(self) -> str:
+        """``fine`` while the fine gains are in use, else ``coarse``."""
+        return 'fine' if self._gains is self.fine else 'coarse'
+
+    def reset(self, clear_counters: bool = False) -> None:
+        """Back to the coarse gains, the filter empty; the change count survives unless asked."""
+        if clear_counters:
+            self._changes = 0
         self._gains = self.coarse
         self._offset = (math.nan, math.nan)
         self._near_since = math.nan

@@ -32,28 +32,27 @@ from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.controller import CertaintyEquivalenceController
-from formation_keeper.core.design import parameter_set_for
+from formation_keeper.core.design import dwell_time_bound_of, parameter_set_for
 from formation_keeper.core.discretisation import (
-    EPS,
     Gains,
+    ROW_E,
+    ROW_U0,
+    ROW_Z1,
+    ROW_Z1_E,
+    ROW_Z2,
     SAT_STEP_PHI,
     SAT_STEP_Z2,
     STEP_PHI_Z1,
     STEP_PHI_Z2,
-    U0,
-    W,
-    W_EPS,
-    Z2,
 )
 from formation_keeper.core.estimator import MultiEstimator
 from formation_keeper.core.gate import RangeGate
 from formation_keeper.core.geometry import error_dim
-from formation_keeper.core.linear import B, C
 from formation_keeper.core.links import LinkStats, RangeLinks
 from formation_keeper.core.monitor import Monitor
-from formation_keeper.core.parameter_set import dwell_time_bound, ParameterSet
+from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.saturation import CommandLimiter
-from formation_keeper.core.schedule import FineModeSchedule, schedule_for
+from formation_keeper.core.schedule import schedule_for
 from formation_keeper.core.switching import DwellTimeSwitching, SwitchEvent
 from formation_keeper.core.types import Command, Status, Verdict
 
@@ -85,17 +84,17 @@ class Supervisor:
     The range-only formation keeper of Cao and Morse (ECC 2007), in sampled time.
 
     Use ``add_range(link, t, value)`` for every sample and ``update(t)`` at each control tick;
-    ``update(t, ranges)`` does both with one array of new samples (NaN = none). ``pset``, if
-    given, is the parameter set to use instead of building it from ``config`` (it must be
-    :func:`~formation_keeper.core.design.parameter_set_for` of the same configuration).
+    ``update(t, ranges)`` does both with one array of new samples (NaN = none). The parameter
+    set P is built here, once (:func:`~formation_keeper.core.design.parameter_set_for`; a
+    ConfigError names the parameter at fault).
     """
 
-    def __init__(self, config: SupervisorConfig, pset: ParameterSet | None = None) -> None:
+    def __init__(self, config: SupervisorConfig) -> None:
         self.config = config
         self.n = config.n
         self.n_e = error_dim(config.n)
         self.desired = np.array(config.desired_distances)
-        self.pset = parameter_set_for(config) if pset is None else pset
+        self.pset: ParameterSet = parameter_set_for(config)
         self.intake = RangeLinks(
             config.desired_distances, config.min_range, config.max_range,
             [RangeGate(config.gate_floor, config.gate_sigmas, config.gate_rate,
@@ -123,9 +122,9 @@ class Supervisor:
         self._phis = np.zeros((m + 2, 3))
         self.monitor.w = np.zeros((m + 2, m + 2))
         self.logic.reset()
-        self.schedule.reset()
+        self.schedule.reset(clear_counters)
         self.monitor.lambda0 = self.schedule.gains.rate
-        self.limiter.reset()
+        self.limiter.reset(clear_counters)
         self._t_prev = math.nan
         self._started = False
         self._saturated = False
@@ -133,7 +132,6 @@ class Supervisor:
         self._status = Status.WAITING
         if clear_counters:
             self.time_resets = 0
-            self.limiter.brakes = 0
         self.intake.reset(clear_counters)
 
     @property
@@ -174,19 +172,17 @@ class Supervisor:
     @property
     def coarse(self) -> Gains:
         """The paper's gains (lambda = estimator_margin, lambda_0 = convergence_rate)."""
-        s = self.schedule
-        return s.coarse if isinstance(s, FineModeSchedule) else s.gains
+        return self.schedule.modes['coarse']
 
     @property
     def fine(self) -> Gains | None:
-        """The fine mode's gains, None without a fine mode."""
-        s = self.schedule
-        return s.fine if isinstance(s, FineModeSchedule) else None
+        """The fine mode's gains, None when the schedule has no fine mode."""
+        return self.schedule.modes.get('fine')
 
     @property
     def fine_mode(self) -> bool:
         """Whether the fine (station-keeping) gains are in use."""
-        return self.schedule.gains is self.fine
+        return self.schedule.mode == 'fine'
 
     @property
     def mode_changes(self) -> int:
@@ -202,17 +198,11 @@ class Supervisor:
         """
         Smallest ``tau_D`` meeting the paper's condition for this P, lambda, lambda_0.
 
-        ``fine`` asks for the fine mode's constants (``nan`` when there is no fine mode).
+        ``fine`` asks for the fine mode's constants (``nan`` when there is no fine mode); see
+        :func:`~formation_keeper.core.design.dwell_time_bound_of`.
         """
         gains = self.fine if fine else self.coarse
-        if gains is None:
-            return math.nan
-        # The transients scale with 1 / lambda: so do the scan's horizon and step (120 s and
-        # 0.05 s for lambda = 0.6).
-        horizon = max(120.0, 72.0 / gains.margin)
-        step = max(0.05, 0.03 / gains.margin)
-        return dwell_time_bound(self.pset, gains.estimator.a, B, gains.estimator.f,
-                                gains.controller.k, C, gains.rate, horizon=horizon, step=step)
+        return math.nan if gains is None else dwell_time_bound_of(self.pset, gains)
 
     # ----------------------------------------------------------------------------- input
     def add_range(self, link: int, t: float, value: float, stamp: float = 0.0) -> Verdict:
@@ -233,18 +223,18 @@ class Supervisor:
         m = self.n_e
         z1, z2, u0 = self._z1, self._z2, self._u0
         rows = self._rows
-        rows[:m, W] = z1
-        rows[:m, EPS] = self._e
-        rows[m:, W_EPS] = self.logic.g_pinv @ rows[:m, W_EPS]
-        rows[m:, Z2] = z2
-        rows[m:, U0] = u0
+        rows[:m, ROW_Z1] = z1
+        rows[:m, ROW_E] = self._e
+        rows[m:, ROW_Z1_E] = self.logic.g_pinv @ rows[:m, ROW_Z1_E]
+        rows[m:, ROW_Z2] = z2
+        rows[m:, ROW_U0] = u0
         # x(h) of every row and the monitor's phi at 0, h/2 and h, in one product.
         y = rows @ tr.step
         phis = self._phis
         phis[:m] = y[:m, STEP_PHI_Z1]
         phis[m:] = y[m:, STEP_PHI_Z2]
-        u_new = y[m:, U0]
-        z2_new = y[m:, Z2]
+        u_new = y[m:, ROW_U0]
+        z2_new = y[m:, ROW_Z2]
         applied, saturated = self.limiter.limit(u0, u_new)
         if applied is not None:
             # Redo Z_2 with the rate the robot actually gets (docs/algorithm.md Sec. 9.5).
@@ -255,10 +245,10 @@ class Supervisor:
             z2_new = ys[:, SAT_STEP_Z2]
             u_new = applied
         self._rate_from = (u0, h)     # the applied rate (u_new - u0) / h, for snapshots
-        self._z1 = y[:m, W]
+        self._z1 = y[:m, ROW_Z1]
         self._z2 = z2_new
         self._u0 = u_new
-        self.monitor.accumulate(phis, tr.weights, tr.decay)
+        self.monitor.accumulate(phis, h)
         return saturated
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
@@ -322,7 +312,7 @@ class Supervisor:
         # Start the estimator at the first measurement, Z_1 b = e: then R = Z_1 + G Z_2 - Q
         # starts at [0, -q_2] instead of -Q, and its transient (of the size of e, hundreds of
         # m^2 from afar) does not dominate the monitor, which would otherwise favour a wrong
-        # candidate that fits it (docs/algorithm.md Sec. 9).
+        # candidate that fits it (docs/algorithm.md Sec. 9.7).
         self.schedule.gains.estimator.match_readout(self._z1, self._e)
         # This tick only starts the estimator and still commands zero: it is the last waiting
         # one, for the command and the state alike; control runs from the next tick.

@@ -2,7 +2,7 @@
 The types every controller and every consumer of one share: a leaf module (no package imports).
 
 * :class:`Status` — the status of a control tick, one enum for the core, the nodes, the input
-  log, ``replay`` and the baselines (docs/algorithm.md Sec. 6: waiting, running, stale,
+  log, ``replay`` and the baselines (docs/algorithm.md Secs. 9.7-9.8: waiting, running, stale,
   time reset);
 * :class:`Verdict` — what became of one range sample;
 * :class:`Command` — the output of one control tick;

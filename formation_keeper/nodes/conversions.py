@@ -274,7 +274,8 @@ def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout
     warnings = []
     if state.status == Status.WAITING:
         missing = [n for n, s in zip(names, state.links) if not math.isfinite(s.held)]
-        warnings.append('waiting for the first range from ' + ', '.join(missing or names))
+        warnings.append('waiting for the first range from ' + ', '.join(missing) if missing
+                        else 'every link has delivered: starting')
     if stale_episode:
         warnings.append('a link went stale (zero command) during the last period')
     if time_reset or state.status == Status.TIME_RESET:

@@ -42,6 +42,7 @@ from numpy.typing import NDArray
 
 from formation_keeper.baselines import CONTROLLERS, make_controller
 from formation_keeper.core.config import ScenarioConfig, ScenarioFile, SupervisorConfig
+from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.geometry import g_matrix, least_squares_target, rotation
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
@@ -87,6 +88,7 @@ class BaseScenario:
     def from_file(cls, path: str | Path) -> 'BaseScenario':
         """Load ``path`` and fit its true formation as a rotated, shifted nominal shape."""
         sf = ScenarioFile.load(path)
+        parameter_set_for(sf.supervisor)      # refuse a bad geometry at load, by parameter
         shape = np.array(sf.supervisor.nominal_neighbor_positions, dtype=float)
         world = np.array(sf.scenario.neighbor_positions, dtype=float)
         if shape.shape != world.shape:
@@ -247,6 +249,9 @@ def run_trial(trial: Trial) -> list[dict[str, Any]]:
     rows = []
     try:
         scn, sup = trial.configs()
+        # The geometry and P as well: a trial the supervisor cannot be built for is an error
+        # row for every controller, not a supervisor crash beside baselines that ran.
+        parameter_set_for(sup)
     except FormationKeeperError as exc:
         return [{**params, 'controller': name, 'success': False, 'error': str(exc)}
                 for name in trial.controllers]
