@@ -137,4 +137,4 @@ def test_loaders_refuse_a_bad_geometry_before_running(tmp_path: Path) -> None:
     ScenarioFile.load(bad)            # the values alone are valid ...
     with pytest.raises(ConfigError, match='nominal_neighbor_positions'):
         BaseScenario.from_file(bad)   # ... the geometry is not
-    assert run_launch(bad, duration=1.0, record=False) == EXIT_BAD_CONFIG
+    assert run_launch(bad, 1.0, None, False) == EXIT_BAD_CONFIG
