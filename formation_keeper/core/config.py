@@ -105,6 +105,40 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'How long the offset estimate must stay inside fine_enter_radius.', 0.0, 1000.0),
     _spec('fine_filter_time', DOUBLE, 1.0, 's',
           'Time constant of the low-pass filter on the offset estimate.', 1e-3, 1000.0),
+    _spec('track_estimator_margin', DOUBLE, 2.5, '1/s',
+          'lambda of the tracking mode (gain schedule, beyond the paper): fast gains that follow '
+          'a formation that turns, stops or changes heading; used on the way in from '
+          'track_enter_radius and whenever a manoeuvre is detected on station; 0 = none.',
+          0.0, 100.0),
+    _spec('track_convergence_rate', DOUBLE, 0.05, '1/s',
+          'lambda_0 of the tracking mode, below track_estimator_margin.', 1e-4, 100.0),
+    _spec('track_enter_radius', DOUBLE, 1.0, 'm',
+          'On the way in, the tracking mode starts once the low-passed offset estimate '
+          '|G-hat^+ e| has stayed below this for track_hold_time.', 0.0, 100.0),
+    _spec('track_exit_radius', DOUBLE, 2.0, 'm',
+          "The paper's gains return from the tracking mode when the offset estimate exceeds "
+          'this.', 0.0, 1000.0),
+    _spec('track_hold_time', DOUBLE, 0.5, 's',
+          'How long the offset estimate must stay inside track_enter_radius.', 0.0, 1000.0),
+    _spec('track_calm_time', DOUBLE, 0.6, 's',
+          'Calm time of the tracking rung: the gains go one rung down towards the fine mode '
+          'once the offset estimate has stayed inside fine_enter_radius this long, times '
+          'track_estimator_margin / lambda of the rung.', 0.0, 1000.0),
+    _spec('track_ladder_steps', INTEGER, 3, '',
+          'Intermediate designs between the tracking and the fine gains (geometric in lambda '
+          'and lambda_0), walked down one by one when calm.', 0, 20),
+    _spec('track_drift_radius', DOUBLE, 0.05, 'm',
+          'On a rung below the tracking one, a low-passed offset estimate above this (a bias the '
+          'slower gains cannot hold, e.g. on an arc) sends the gains one rung up; going down '
+          'needs it below half of this.', 0.0, 100.0),
+    _spec('manoeuvre_filter_time', DOUBLE, 0.2, 's',
+          'Time constant of the fast low-pass filter on the offset estimate that detects a '
+          'manoeuvre in the fine mode.', 1e-3, 100.0),
+    _spec('manoeuvre_sigmas', DOUBLE, 4.0, '',
+          'A manoeuvre is detected when the fast offset estimate exceeds this many times its '
+          'running RMS on station (and manoeuvre_radius).', 0.0, 100.0),
+    _spec('manoeuvre_radius', DOUBLE, 0.1, 'm',
+          'Smallest fast offset estimate that counts as a manoeuvre.', 0.0, 100.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
           'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
     _spec('computation_time', DOUBLE, 0.1, 's',
@@ -336,6 +370,17 @@ class SupervisorConfig:
     fine_exit_radius: float = 0.6
     fine_hold_time: float = 2.0
     fine_filter_time: float = 1.0
+    track_estimator_margin: float = 2.5
+    track_convergence_rate: float = 0.05
+    track_enter_radius: float = 1.0
+    track_exit_radius: float = 2.0
+    track_hold_time: float = 0.5
+    track_calm_time: float = 0.6
+    track_ladder_steps: int = 3
+    track_drift_radius: float = 0.05
+    manoeuvre_filter_time: float = 0.2
+    manoeuvre_sigmas: float = 4.0
+    manoeuvre_radius: float = 0.1
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0
@@ -386,9 +431,20 @@ class SupervisorConfig:
                                   f'{v["fine_convergence_rate"]} must be below '
                                   f'fine_estimator_margin = {v["fine_estimator_margin"]} '
                                   '(or set fine_estimator_margin to 0: no fine mode)')
-            if v['fine_exit_radius'] <= v['fine_enter_radius']:
-                raise ConfigError('fine_exit_radius', f'must exceed fine_enter_radius '
-                                  f'({v["fine_enter_radius"]} m), or the modes would chatter')
+        if (v['fine_estimator_margin'] > 0.0 or v['track_estimator_margin'] > 0.0) and \
+                v['fine_exit_radius'] <= v['fine_enter_radius']:
+            raise ConfigError('fine_exit_radius', f'must exceed fine_enter_radius '
+                              f'({v["fine_enter_radius"]} m), or the modes would chatter')
+        if v['track_estimator_margin'] > 0.0 and \
+                v['track_convergence_rate'] >= v['track_estimator_margin']:
+            raise ConfigError('track_convergence_rate', f'lambda_0 of the tracking mode = '
+                              f'{v["track_convergence_rate"]} must be below '
+                              f'track_estimator_margin = {v["track_estimator_margin"]} (or set '
+                              'track_estimator_margin to 0: no tracking mode)')
+        if v['track_estimator_margin'] > 0.0 and \
+                v['track_exit_radius'] <= v['track_enter_radius']:
+            raise ConfigError('track_exit_radius', f'must exceed track_enter_radius '
+                              f'({v["track_enter_radius"]} m), or the modes would chatter')
         if v['computation_time'] > v['dwell_time']:
             raise ConfigError('computation_time', f'tau_C = {v["computation_time"]} s must not '
                               f'exceed dwell_time tau_D = {v["dwell_time"]} s')

@@ -13,13 +13,17 @@ Schedules are chosen by name from :data:`SCHEDULES` (:func:`schedule_for` picks 
 configuration asks for):
 
 * ``fixed`` — the paper: one set of gains throughout;
-* ``fine_mode`` — the fine mode: slower gains near the target, the paper's far from it.
+* ``fine_mode`` — the fine mode: slower gains near the target, the paper's far from it;
+* ``station`` — the paper's gains far from the target; near it, the fine gains while the
+  formation moves steadily and the *tracking* gains (fast enough to follow a formation that
+  turns, stops or changes heading) from the moment a manoeuvre is detected
+  (docs/algorithm.md Sec. 10).
 """
 
 from __future__ import annotations
 
 import math
-from typing import Callable, Protocol
+from typing import Callable, Protocol, Sequence
 
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.discretisation import Gains
@@ -96,28 +100,75 @@ class FixedGains:
         return False
 
 
-class FineModeSchedule:
+class StationSchedule:
     """
-    The fine mode: ``fine`` gains once agent 0 holds its station, ``coarse`` ones otherwise.
+    The paper's gains on the way in; on station, fine gains while calm, tracking gains while not.
 
-    The bandwidth that brings agent 0 quickly from far away (lambda, eqs. 25-27) also lets range
-    noise through once it is there. The offset estimate ``Ĝ^+ e``, low-passed with time
-    constant ``filter_time``, switches to the fine gains once it has stayed below
-    ``enter_radius`` for ``hold_time`` without saturation, and back to the coarse ones as soon
-    as it exceeds ``exit_radius`` (a manoeuvre of the formation, a wrong estimate).
+    Three designs (docs/algorithm.md Sec. 10): ``coarse`` (the paper's, for the approach from
+    afar), ``fine`` (slow: holds the station still against range noise) and ``track`` (fast:
+    follows a formation that turns, stops or changes heading), and between ``track`` and
+    ``fine`` a ladder of ``steps`` intermediate designs, geometric in lambda and lambda_0. One
+    offset estimate drives every rule: ``Ĝ^+ e``, agent 0's offset from its target (eq. 13),
+    low-passed slowly (``filter_time``) and fast (``manoeuvre_filter_time``).
+
+    * coarse -> track: the slow offset has stayed below ``track_enter_radius`` for
+      ``track_hold_time`` without saturation (with no tracking gains: coarse -> fine below
+      ``enter_radius`` for ``hold_time``, the fine mode of the second session);
+    * one rung down the ladder towards ``fine``: the slow offset has stayed below
+      ``enter_radius`` for ``calm_time`` times lambda_track / lambda of the rung (slower rungs
+      wait longer, as their transients last longer): going down gradually lets the estimator
+      error of each rung decay before the next, slower one, where a jump from fast to slow gains
+      would leave the fast estimator's velocity noise to a slow loop;
+    * back to ``track`` from any lower rung: a manoeuvre, the fast offset above
+      ``manoeuvre_sigmas`` times its running RMS on station and above ``manoeuvre_radius``;
+    * track -> coarse above ``track_exit_radius``; from the lower rungs, above ``exit_radius``
+      to ``track`` (to ``coarse`` without tracking gains).
     """
 
     wants_offset = True
+    # Time constant of the running mean square of the fast offset on station (s); it learns
+    # only from values below the detection limit, so a slow drift cannot raise the limit.
+    NOISE_TIME = 20.0
+    # Manoeuvre memory: each detection multiplies the calm times by MEMORY_GAIN (at most
+    # MEMORY_MAX); the factor relaxes back to 1 with time constant MEMORY_TIME (s). A formation
+    # that manoeuvres again and again (steps, stop-and-go, an arc) keeps the tracking gains; one
+    # that has gone straight for a while gets the fine gains back quickly.
+    MEMORY_GAIN = 4.0
+    MEMORY_MAX = 64.0
+    MEMORY_TIME = 90.0
 
-    def __init__(self, coarse: Gains, fine: Gains, enter_radius: float, exit_radius: float,
-                 hold_time: float, filter_time: float) -> None:
+    def __init__(self, coarse: Gains, fine: Gains | None, track: Gains | None,
+                 enter_radius: float, exit_radius: float, hold_time: float,
+                 filter_time: float, track_enter_radius: float = math.inf,
+                 track_exit_radius: float = math.inf, track_hold_time: float = 0.0,
+                 calm_time: float = 0.0, manoeuvre_filter_time: float = 0.2,
+                 manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.1,
+                 ladder: Sequence[Gains] = (), drift_radius: float = math.inf) -> None:
+        if fine is None and track is None:
+            raise ValueError('a station schedule needs fine or tracking gains')
         self.coarse = coarse
         self.fine = fine
+        self.track = track
         self.enter_radius = enter_radius
         self.exit_radius = exit_radius
         self.hold_time = hold_time
         self.filter_time = filter_time
+        self.track_enter_radius = track_enter_radius
+        self.track_exit_radius = track_exit_radius
+        self.track_hold_time = track_hold_time
+        self.calm_time = calm_time
+        self.manoeuvre_filter_time = manoeuvre_filter_time
+        self.manoeuvre_sigmas = manoeuvre_sigmas
+        self.manoeuvre_radius = manoeuvre_radius
+        self.drift_radius = drift_radius
+        # The station rungs from fast to slow: track, the ladder, fine.
+        self._rungs: list[Gains] = [g for g in (track, *ladder, fine) if g is not None]
+        self._modes = {'coarse': coarse, **({'track': track} if track is not None else {}),
+                       **{f'ladder{i + 1}': g for i, g in enumerate(ladder)},
+                       **({'fine': fine} if fine is not None else {})}
+        self._names = {id(g): name for name, g in self._modes.items()}
         self._changes = 0
+        self.manoeuvres = 0
         self.reset()
 
     @property
@@ -127,51 +178,124 @@ class FineModeSchedule:
 
     @property
     def changes(self) -> int:
-        """Entries into and exits from the fine mode."""
+        """Changes of the gains."""
         return self._changes
 
     @property
     def modes(self) -> dict[str, Gains]:
-        """``coarse`` (the paper's gains) and ``fine``."""
-        return {'coarse': self.coarse, 'fine': self.fine}
+        """``coarse`` (the paper's gains), ``track``, ``ladder1``..., ``fine`` (as configured)."""
+        return self._modes
 
     @property
     def mode(self) -> str:
-        """``fine`` while the fine gains are in use, else ``coarse``."""
-        return 'fine' if self._gains is self.fine else 'coarse'
+        """The name of the gains in use."""
+        return self._names[id(self._gains)]
 
     def reset(self, clear_counters: bool = False) -> None:
-        """Back to the coarse gains, the filter empty; the change count survives unless asked."""
+        """Back to the coarse gains, the filters empty; the counts survive unless asked."""
         if clear_counters:
             self._changes = 0
+            self.manoeuvres = 0
         self._gains = self.coarse
+        self._rung = -1
         self._offset = (math.nan, math.nan)
-        self._near_since = math.nan
+        self._fast = (0.0, 0.0)
+        self._fast_ms = math.nan
+        self._since = math.nan
+        self._memory = 1.0
+
+    def _switch(self, rung: int) -> bool:
+        self._rung = rung
+        self._gains = self.coarse if rung < 0 else self._rungs[rung]
+        self._since = math.nan
+        self._changes += 1
+        return True
+
+    def _held(self, t: float, inside: bool, duration: float) -> bool:
+        """Whether ``inside`` has held for ``duration`` (the timer restarts when it fails)."""
+        if not inside:
+            self._since = math.nan
+            return False
+        if math.isnan(self._since):
+            self._since = t
+        return t - self._since >= duration
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
-        """Low-pass the offset estimate and apply the enter/exit rule (see the class)."""
+        """Low-pass the offset estimate and apply the rules of the class docstring."""
         ex, ey = offset
         if math.isnan(self._offset[0]):
             self._offset = (ex, ey)
+            self._fast = (ex, ey)
         else:
             a = min(1.0, h / self.filter_time)
             ox, oy = self._offset
             self._offset = (ox + a * (ex - ox), oy + a * (ey - oy))
+            a = min(1.0, h / self.manoeuvre_filter_time)
+            fx, fy = self._fast
+            self._fast = (fx + a * (ex - fx), fy + a * (ey - fy))
         distance = math.hypot(*self._offset)
-        if self._gains is self.coarse:
-            if distance > self.enter_radius or saturated:
-                self._near_since = math.nan
-            elif math.isnan(self._near_since):
-                self._near_since = t
-            elif t - self._near_since >= self.hold_time:
-                self._gains = self.fine
-                self._changes += 1
-                return True
+        rung = self._rung
+        if rung < 0:
+            if self.track is not None:
+                if self._held(t, distance <= self.track_enter_radius and not saturated,
+                              self.track_hold_time):
+                    return self._switch(0)
+            elif self._held(t, distance <= self.enter_radius and not saturated,
+                            self.hold_time):
+                return self._switch(0)
+            return False
+        if self.track is not None and rung == 0:
+            if distance > self.track_exit_radius:
+                return self._switch(-1)
         elif distance > self.exit_radius:
-            self._gains = self.coarse
-            self._near_since = math.nan
-            self._changes += 1
+            return self._switch(0 if self.track is not None else -1)
+        self._memory = 1.0 + (self._memory - 1.0) * math.exp(-h / self.MEMORY_TIME)
+        manoeuvre = self._manoeuvre(h)
+        if self.track is not None and rung > 0 and manoeuvre:
+            self.manoeuvres += 1
+            self._memory = min(self._memory * self.MEMORY_GAIN, self.MEMORY_MAX)
+            return self._switch(0)
+        # The slow offset's noise: the fast one's, averaged over filter_time instead of
+        # manoeuvre_filter_time (white noise), times the same number of sigmas.
+        drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
+            self._fast_ms * self.manoeuvre_filter_time / self.filter_time))
+        if rung > 0 and distance > drift:
+            # A bias the slower rung cannot hold (an arc: a steady acceleration): one rung up.
+            self._memory = min(self._memory * math.sqrt(self.MEMORY_GAIN), self.MEMORY_MAX)
+            return self._switch(rung - 1)
+        last = len(self._rungs) - 1
+        if rung < last:
+            wait = (self.calm_time * self._memory * self._rungs[0].margin
+                    / self._rungs[rung].margin)
+            if self._held(t, distance <= 0.5 * drift, wait):
+                return self._switch(rung + 1)
+        return False
+
+    def _manoeuvre(self, h: float) -> bool:
+        """
+        Whether the fast offset has left the noise it shows on station (see the class).
+
+        The noise is the running variance of the fast offset about its running mean, so a
+        steady bias (an arc on a slow rung) is not learnt as noise; both learn only from
+        values inside the limit.
+        """
+        fx, fy = self._fast
+        floor = self.manoeuvre_radius ** 2
+        if math.isnan(self._fast_ms):
+            self._fast_ms = floor / max(self.manoeuvre_sigmas, 1.0) ** 2
+            self._fast_mean = (fx, fy)
+            self._noise_samples = 0
+        limit = max(floor, self.manoeuvre_sigmas ** 2 * self._fast_ms)
+        if fx * fx + fy * fy > limit:
             return True
+        # A plain mean over the first samples, then forgetting over NOISE_TIME.
+        self._noise_samples += 1
+        rate = max(min(1.0, h / self.NOISE_TIME), 1.0 / self._noise_samples)
+        mx, my = self._fast_mean
+        mx += rate * (fx - mx)
+        my += rate * (fy - my)
+        self._fast_mean = (mx, my)
+        self._fast_ms += rate * ((fx - mx) ** 2 + (fy - my) ** 2 - self._fast_ms)
         return False
 
 
@@ -180,24 +304,44 @@ def _fixed(config: SupervisorConfig, n_e: int) -> FixedGains:
     return FixedGains(Gains(n_e, config.estimator_margin, config.convergence_rate, h0))
 
 
-def _fine_mode(config: SupervisorConfig, n_e: int) -> FineModeSchedule:
+def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
     h0 = 1.0 / config.control_rate
-    return FineModeSchedule(
-        Gains(n_e, config.estimator_margin, config.convergence_rate, h0),
-        Gains(n_e, config.fine_estimator_margin, config.fine_convergence_rate, h0),
+    fine = (Gains(n_e, config.fine_estimator_margin, config.fine_convergence_rate, h0)
+            if config.fine_estimator_margin > 0.0 else None)
+    track = (Gains(n_e, config.track_estimator_margin, config.track_convergence_rate, h0)
+             if config.track_estimator_margin > 0.0 else None)
+    ladder: list[Gains] = []
+    if fine is not None and track is not None and config.track_ladder_steps > 0:
+        steps = config.track_ladder_steps
+        for i in range(1, steps + 1):
+            x = i / (steps + 1)
+            ladder.append(Gains(n_e, track.margin * (fine.margin / track.margin) ** x,
+                                track.rate * (fine.rate / track.rate) ** x, h0))
+    return StationSchedule(
+        Gains(n_e, config.estimator_margin, config.convergence_rate, h0), fine, track,
         config.fine_enter_radius, config.fine_exit_radius, config.fine_hold_time,
-        config.fine_filter_time)
+        config.fine_filter_time, config.track_enter_radius, config.track_exit_radius,
+        config.track_hold_time, config.track_calm_time, config.manoeuvre_filter_time,
+        config.manoeuvre_sigmas, config.manoeuvre_radius, ladder, config.track_drift_radius)
 
 
 # Gain schedules by name: each builds itself from a configuration and the dimension of e.
 SCHEDULES: dict[str, Callable[[SupervisorConfig, int], GainSchedule]] = {
     'fixed': _fixed,
-    'fine_mode': _fine_mode,
+    'fine_mode': _station,
+    'station': _station,
 }
 
 
 def schedule_name(config: SupervisorConfig) -> str:
-    """The schedule a configuration asks for: ``fine_mode`` when it has fine gains."""
+    """
+    The schedule a configuration asks for.
+
+    ``station`` with tracking gains (``track_estimator_margin`` > 0), ``fine_mode`` with fine
+    gains only, ``fixed`` with neither (the paper).
+    """
+    if config.track_estimator_margin > 0.0:
+        return 'station'
     return 'fine_mode' if config.fine_estimator_margin > 0.0 else 'fixed'
 
 

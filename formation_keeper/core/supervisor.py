@@ -77,6 +77,7 @@ class SupervisorState:
     links: tuple[LinkStats, ...]
     saturated: bool
     fine_mode: bool = False
+    gain_mode: str = 'coarse'
 
 
 class Supervisor:
@@ -180,9 +181,19 @@ class Supervisor:
         return self.schedule.modes.get('fine')
 
     @property
+    def track(self) -> Gains | None:
+        """The tracking mode's gains, None when the schedule has no tracking mode."""
+        return self.schedule.modes.get('track')
+
+    @property
     def fine_mode(self) -> bool:
         """Whether the fine (station-keeping) gains are in use."""
         return self.schedule.mode == 'fine'
+
+    @property
+    def gain_mode(self) -> str:
+        """The gains in use: ``coarse`` (the paper's), ``fine`` or ``track``."""
+        return self.schedule.mode
 
     @property
     def mode_changes(self) -> int:
@@ -351,4 +362,5 @@ class Supervisor:
             monitor_signal=self.monitor.signal(g_hat), time_since_switch=self.logic.tau,
             switches=self.logic.switches, link_ages=self.intake.ages(t),
             links=tuple(LinkStats(**vars(s)) for s in self.intake.stats),
-            saturated=self._saturated, fine_mode=self.fine_mode)
+            saturated=self._saturated, fine_mode=self.fine_mode,
+            gain_mode=self.schedule.mode)

@@ -172,7 +172,7 @@ def state_labels(names: Sequence[str], n_e: int) -> list[str]:
     for name in names:
         labels += [f'age_{name}', f'held_{name}', f'accepted_{name}', f'gated_{name}',
                    f'invalid_{name}']
-    return labels + ['fine_mode']
+    return labels + ['fine_mode', 'track_mode']
 
 
 def state_vector(state: SupervisorState) -> FloatArray:
@@ -185,7 +185,8 @@ def state_vector(state: SupervisorState) -> FloatArray:
         links += [age, s.held, float(s.accepted), float(s.gated), float(s.invalid)]
     return np.concatenate([np.asarray(head, dtype=float), state.g_hat.ravel(),
                            np.asarray(mid, dtype=float), state.e.ravel(), state.e_hat.ravel(),
-                           np.asarray(links, dtype=float), [float(state.fine_mode)]])
+                           np.asarray(links, dtype=float), [float(state.fine_mode),
+                                                          float(state.gain_mode == 'track')]])
 
 
 def state_to_multiarray(state: SupervisorState, names: Sequence[str]) -> Float64MultiArray:
@@ -228,7 +229,7 @@ def diagnostic_values(state: SupervisorState, names: Sequence[str],
         ('command vx [m/s]', _fmt(float(state.velocity[0]))),
         ('command vy [m/s]', _fmt(float(state.velocity[1]))),
         ('saturated', str(state.saturated).lower()),
-        ('gains', 'fine' if state.fine_mode else 'coarse'),
+        ('gains', state.gain_mode),
     ]
     for name, age, s in zip(names, state.link_ages, state.links):
         values += [
