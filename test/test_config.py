@@ -63,13 +63,43 @@ def test_bad_supervisor_parameter_is_named(change: dict, parameter: str) -> None
     ({'outlier_rate': 1.5}, 'outlier_rate'),
     ({'range_rate': 0.0}, 'range_rate'),
     ({'outlier_min': 2.0, 'outlier_max': 1.0}, 'outlier_max'),
+    # The formation path: [duration_s, speed_mps, turn_rate_radps, ...].
+    ({'path_segments': [10.0, 0.5]}, 'path_segments'),
+    ({'path_segments': [10.0, 0.5, 0.0, 1.0]}, 'path_segments'),
+    ({'path_segments': [-1.0, 0.5, 0.0]}, 'path_segments'),
+    ({'path_segments': [10.0, -0.5, 0.0]}, 'path_segments'),
+    ({'path_segments': [10.0, 0.5, math.inf]}, 'path_segments'),
+    ({'path_segments': [10.0, 0.5, math.nan]}, 'path_segments'),
+    ({'path_segments': [1e308, 0.5, 0.0, 1e308, 0.5, 0.0]}, 'path_segments'),
+    ({'path_segments': [10.0, 'fast', 0.0]}, 'path_segments'),
+    ({'path_segments': 10.0}, 'path_segments'),
+    ({'path_segments': [0.0, 0.5, 0.1, 0.0, 0.3, 0.0], 'path_repeat': True}, 'path_repeat'),
+    ({'path_repeat': True}, 'path_repeat'),
+    ({'path_repeat': 'yes'}, 'path_repeat'),
+    ({'formation_rotates': 1}, 'formation_rotates'),
 ])
 def test_bad_scenario_parameter_is_named(change: dict, parameter: str) -> None:
     """The truth's parameters are validated the same way."""
     base = {'neighbor_names': ['a', 'b', 'c'],
             'neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.0]}
-    with pytest.raises(ConfigError, match=parameter):
+    with pytest.raises(ConfigError, match=parameter) as info:
         ScenarioConfig.from_params({**base, **change})
+    assert info.value.parameter == parameter
+
+
+def test_path_parameters() -> None:
+    """A path is read into (duration, speed, turn rate) triples; its edge cases are valid."""
+    base = {'neighbor_names': ['a', 'b', 'c'],
+            'neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.0]}
+    scn = ScenarioConfig.from_params({**base, 'path_segments': [10, 0.5, -0.1, 0.0, 0.0, 0.0],
+                                      'formation_rotates': True})
+    assert scn.path_segments == ((10.0, 0.5, -0.1), (0.0, 0.0, 0.0))
+    assert not scn.path_repeat and scn.formation_rotates
+    assert ScenarioConfig.from_params(base).path_segments == ()
+    # Zero durations and speeds are valid (a stop; a last segment that goes on for ever).
+    ScenarioConfig.from_params({**base, 'path_segments': [0.0, 0.0, 0.5]})
+    manoeuvres = ScenarioFile.load(ROOT / 'config' / 'manoeuvres.yaml')
+    assert len(manoeuvres.scenario.path_segments) == 4 and manoeuvres.scenario.path_repeat
 
 
 def test_dataclass_defaults_match_the_parameter_tables() -> None:

@@ -7,6 +7,6 @@ matrices) and ``design`` (P of a configuration), ``estimator`` (E, eqs. 25-26), 
 (C, eq. 27), ``monitor`` (M, eqs. 28-29), ``switching`` (S), ``discretisation`` (E, C and the
 integrator as one exact row system), ``schedule`` (gain schedules beside S), ``saturation``
 (speed limit and guard), ``links`` (sample intake), ``supervisor`` (their composition); the
-leaves ``types``, ``errors`` and ``config``; and ``gate``, ``noise``, ``scenario``,
-``simulate``, ``metrics``, ``inputlog``, ``linear``.
+leaves ``types``, ``errors`` and ``config``; and ``gate``, ``noise``, ``path`` (the formation's
+path), ``scenario`` (the truth on it), ``simulate``, ``metrics``, ``inputlog``, ``linear``.
 """

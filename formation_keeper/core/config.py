@@ -144,7 +144,19 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('neighbor_positions', DOUBLE_ARRAY, [], 'm',
           'True neighbour positions at t = 0, world frame, flat [x1, y1, x2, y2, ...].'),
     _spec('formation_velocity', DOUBLE_ARRAY, [0.0, 0.0], 'm/s',
-          'Common neighbour velocity v, world frame (eq. 1).'),
+          'Common neighbour velocity v, world frame (eq. 1); with path_segments only its '
+          'direction is used: the heading the path starts at (0 if v = 0).'),
+    _spec('path_segments', DOUBLE_ARRAY, [], 's, m/s, rad/s',
+          'Formation path, flat [duration_s, speed_mps, turn_rate_radps, ...]: during each '
+          'segment the formation moves at speed along its heading while the heading turns at '
+          'turn_rate; after the last segment its motion continues (empty = constant '
+          'formation_velocity, the paper).'),
+    _spec('path_repeat', BOOL, False, '',
+          'Start path_segments again after the last one; the heading keeps what it has '
+          'accumulated, so each period moves the formation by the same rigid motion.'),
+    _spec('formation_rotates', BOOL, False, '',
+          "The shape turns with the path heading about the neighbours' centroid at t = 0, as "
+          'a convoy does; false: it translates with a fixed orientation (the paper).'),
     _spec('agent0_position', DOUBLE_ARRAY, [0.0, 0.0], 'm', 'Agent 0 position at t = 0.'),
     _spec('agent0_heading', DOUBLE, 0.0, 'rad',
           "Heading of agent 0's command frame in the world (unknown to the supervisor).",
@@ -412,6 +424,9 @@ class ScenarioConfig:
     neighbor_names: tuple[str, ...]
     neighbor_positions: tuple[tuple[float, float], ...]
     formation_velocity: tuple[float, float] = (0.0, 0.0)
+    path_segments: tuple[tuple[float, float, float], ...] = ()
+    path_repeat: bool = False
+    formation_rotates: bool = False
     agent0_position: tuple[float, float] = (0.0, 0.0)
     agent0_heading: float = 0.0
     range_rate: float = 50.0
@@ -441,6 +456,7 @@ class ScenarioConfig:
             if len(v[key]) != 2:
                 raise ConfigError(key, f'expected [x, y], got {len(v[key])} values')
             v[key] = (v[key][0], v[key][1])
+        v['path_segments'] = path_segments(v['path_segments'], v['path_repeat'])
         if v['range_bias'] and len(v['range_bias']) != len(names):
             raise ConfigError('range_bias', f'expected {len(names)} values (one per neighbour) '
                               f'or none, got {len(v["range_bias"])}')
@@ -448,6 +464,43 @@ class ScenarioConfig:
             raise ConfigError('outlier_max', f'must be at least outlier_min '
                               f'({v["outlier_min"]} m)')
         return cls(**v)
+
+
+def path_segments(flat: Sequence[float], repeat: bool = False
+                  ) -> tuple[tuple[float, float, float], ...]:
+    """
+    Validate a formation path: ``(duration, speed, turn_rate)`` triples from the flat list.
+
+    Durations and speeds must be finite and non-negative, turn rates finite; with ``repeat``
+    the segments must last a positive time in total (a period of the repetition). Raises
+    :class:`ConfigError` naming ``path_segments`` (or ``path_repeat``).
+    """
+    name = 'path_segments'
+    values = [float(x) for x in flat]
+    if len(values) % 3:
+        raise ConfigError(name, f'expected a multiple of 3 numbers ([duration_s, speed_mps, '
+                          f'turn_rate_radps] per segment), got {len(values)}')
+    segments = tuple((values[i], values[i + 1], values[i + 2])
+                     for i in range(0, len(values), 3))
+    for k, (duration, speed, turn_rate) in enumerate(segments):
+        for what, value in (('duration', duration), ('speed', speed),
+                            ('turn rate', turn_rate)):
+            if not math.isfinite(value):
+                raise ConfigError(name, f'segment {k + 1}: the {what} must be finite, got '
+                                  f'{value}')
+        if duration < 0.0:
+            raise ConfigError(name, f'segment {k + 1}: the duration must be non-negative, '
+                              f'got {duration} s')
+        if speed < 0.0:
+            raise ConfigError(name, f'segment {k + 1}: the speed must be non-negative (turn '
+                              f'the heading to go back), got {speed} m/s')
+    total = sum(s[0] for s in segments)
+    if not math.isfinite(total):
+        raise ConfigError(name, f'the total duration must be finite, got {total} s')
+    if repeat and not total > 0.0:
+        raise ConfigError('path_repeat', 'needs path_segments lasting a positive time in '
+                          f'total (a period), got {total} s')
+    return segments
 
 
 # Parameters only the neighbor_sim node has (not part of the headless truth).

@@ -93,7 +93,9 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     Run one closed-loop scenario for ``duration`` s and return its :class:`SimResult`.
 
     ``seed`` overrides the scenario's seed. ``controller`` (or ``controller_factory``, given the
-    truth, for baselines that cheat) replaces the supervisor. ``range_hook(times, links, y)`` may
+    truth, for baselines that cheat) replaces the supervisor. The neighbours follow the
+    scenario's path (:class:`Truth`), or ``velocity_changes`` (``(start time, vx, vy)``:
+    piecewise-constant velocities; not with a path). ``range_hook(times, links, y)`` may
     rewrite the measured ranges (fault injection). ``track_target`` also records the
     least-squares target (slower; for convergence-rate tests).
     """
@@ -117,10 +119,11 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     j = 0
     n_samples = times.shape[0]
     # The neighbours' motion does not depend on the control: their positions at every sample
-    # time are computed at once; only agent 0's position is integrated in the loop, in floats
-    # (a numpy call per tick costs more than the arithmetic). A baseline built from the truth
-    # reads it during the run, so the truth object is then kept up to date at every tick.
-    sample_xy = (truth.x_init[links] + truth.displacements(times)).tolist()
+    # time are computed at once, in closed form on any path; only agent 0's position is
+    # integrated in the loop, in floats (a numpy call per tick costs more than the arithmetic).
+    # A baseline built from the truth reads it during the run, so the truth object is then
+    # kept up to date at every tick.
+    sample_xy = truth.sample_positions(times, links).tolist()
     times_l = times.tolist()
     links_l = links.tolist()
     offsets_l = offsets.tolist()
@@ -174,7 +177,7 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     g_hat = (np.array([g.ravel() for g in g_hats]) if sup is not None
              else np.full((ticks, 1), np.nan))
     tgrid_all = np.arange(ticks, dtype=float) * dt
-    nbrs[:] = truth.x_init[None, :, :] + truth.displacements(tgrid_all)[:, None, :]
+    nbrs[:] = truth.neighbors_at(tgrid_all)
     rel = nbrs - agent0[:, None, :]
     ranges_true = np.linalg.norm(rel, axis=2)
     err: FloatArray = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
@@ -192,7 +195,9 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     result.metrics = run_metrics(tgrid, err, switches, gated, in_set, threshold)
     if track_target:
         from formation_keeper.core.geometry import least_squares_target
-        # The target moves with the formation; find it at the end (near agent 0), shift back.
+        # The target moves with the formation (eq. 6): find it at the end (near agent 0),
+        # then carry that formation-fixed point along the path.
         target_end = least_squares_target(nbrs[-1], desired, guess=agent0[-1])
-        result.target = target_end[None, :] + (nbrs[:, 0, :] - nbrs[-1, 0, :][None, :])
+        result.target = truth.carry(truth.initial(target_end, float(tgrid[-1]))[None, :],
+                                    tgrid)[:, 0, :]
     return result
