@@ -1,6 +1,6 @@
 """
 The formation path model (core/path.py, core/scenario.py ``Truth``): closed forms, repetition,
-rotation, the constant-velocity case unchanged.
+rotation, the constant-velocity case unchanged, the oracle on paths.
 """
 
 from __future__ import annotations
@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from formation_keeper.baselines import OracleController
 from formation_keeper.core.config import load_params_file, ScenarioConfig, ScenarioFile
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.core.geometry import rotation
@@ -203,3 +204,43 @@ def test_initial_heading_of_a_zero_velocity() -> None:
     assert initial_heading((-1.0, 0.0)) == pytest.approx(math.pi)
     assert Truth(_scenario(formation_velocity=[0.0, 0.0], path_segments=[1.0, 1.0, 0.0])
                  ).displacement(1.0) == pytest.approx([1.0, 0.0])
+
+
+@pytest.mark.parametrize('overrides', [
+    {'path_segments': [200.0, 0.5, 0.1]},                                  # an arc
+    {'path_segments': [200.0, 0.5, 0.1], 'formation_rotates': True},       # a turning convoy
+    {'path_segments': [4.0, 0.5, 0.0, 1.0, 0.0, 0.0, 2.0, 0.4, 0.3],       # stop and go, turns
+     'path_repeat': True, 'formation_rotates': True},
+])
+def test_oracle_converges_to_zero_error_on_paths(overrides: dict) -> None:
+    """
+    The oracle knows the target's velocity (rotation included): it stays the limit.
+
+    Its feed-forward is the velocity at the middle of each hold, exact to O((omega h)^2); the
+    speed jumps of the stop-and-go path fall on control ticks.
+    """
+    scn, sup = formation_scenario(SHAPE, TARGET, offset=(10.0, 5.0), velocity=(0.3, 0.2),
+                                  start_distance=4.0, heading=1.0,
+                                  scenario_overrides=overrides)
+    run = simulate(scn, sup, 40.0, track_target=True,
+                   controller_factory=lambda truth: OracleController(truth, sup))
+    m = run.metrics
+    assert m['initial_range_error_m'] > 2.0
+    assert m['converged'] and m['convergence_time_s'] < 6.0
+    assert m['steady_rms_range_error_m'] < 1e-5
+    late = run.t > 20.0
+    assert np.abs(run.target[late] - run.agent0[late]).max() < 1e-5
+
+
+def test_oracle_feed_forward_matters_on_a_rotating_formation() -> None:
+    """Feeding the path velocity alone (no rotation) leaves a lag: the test above can fail."""
+    overrides = {'path_segments': [200.0, 0.5, 0.1], 'formation_rotates': True}
+    scn, sup = formation_scenario(SHAPE, TARGET, offset=(10.0, 5.0), velocity=(0.3, 0.2),
+                                  start_distance=4.0, scenario_overrides=overrides)
+
+    def factory(truth: Truth) -> OracleController:
+        truth.point_velocity = lambda point, t: truth.formation_velocity(t)  # type: ignore
+        return OracleController(truth, sup)
+
+    run = simulate(scn, sup, 40.0, controller_factory=factory)
+    assert run.metrics['steady_rms_range_error_m'] > 1e-3

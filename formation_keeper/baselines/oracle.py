@@ -2,15 +2,20 @@ r"""
 The oracle: proportional control toward the true target, the information limit of the problem.
 
 It knows what the supervisor must not: the neighbours' positions relative to agent 0, the
-formation velocity ``v`` and its own heading ``theta``. With the least-squares target ``x*``
-(eq. 5; it moves with the formation, eq. 6) it commands, in the world frame,
+formation's motion and its own heading ``theta``. With the least-squares target ``x*`` (eq. 5;
+a formation-fixed point: it moves with the formation, eq. 6, and turns with it on a path with
+``formation_rotates``) and the target's velocity ``v*`` it commands, in the world frame,
 
 .. math::
 
-    w = v + k_p (x^* - x_0), \qquad u_0 = R(\theta)^T \operatorname{sat}_{v_{max}}(w),
+    w = v^*(t + h/2) + k_p (x^*(t) - x_0), \qquad
+    u_0 = R(\theta)^T \operatorname{sat}_{v_{max}}(w),
 
 so without saturation ``x_0 - x*`` decays as ``exp(-k_p t)`` (the simulator holds each command
-for one control period ``h``; the discrete closed loop contracts by ``1 - k_p h`` per tick).
+for one control period ``h``, ``1 / control_rate``; the discrete closed loop contracts by
+``1 - k_p h`` per tick). The feed-forward is the target's velocity at the middle of the hold:
+on a constant velocity it is ``v`` itself, on an arc it is exact to ``O((omega h)^2)``, so the
+oracle tracks every path with no lag of order ``h`` (``Truth.point_velocity``).
 ``k_p = 2/s`` (:data:`ORACLE_GAIN`): fast (5 cm from 1 m in 1.5 s, and the 2 m/s limit binds
 beyond 1 m), yet ``k_p h <= 0.2`` at the slowest control rate swept (10 Hz), far from the
 chattering limit ``k_p h = 1`` (deadbeat) and from instability at ``k_p h = 2``. The speed limit
@@ -37,10 +42,10 @@ ORACLE_GAIN = 2.0
 
 class OracleController:
     """
-    Feed-forward of ``v`` plus a proportional step toward the true target, saturated.
+    Feed-forward of the target's velocity plus a proportional step toward it, saturated.
 
-    Knows: the truth (:class:`Truth`: neighbour positions, ``v``, agent 0's position and
-    heading) and the desired distances. Uses no range.
+    Knows: the truth (:class:`Truth`: neighbour positions, the formation's motion, agent 0's
+    position and heading), the desired distances and the control period. Uses no range.
     """
 
     def __init__(self, truth: Truth, config: SupervisorConfig, gain: float = ORACLE_GAIN
@@ -50,15 +55,15 @@ class OracleController:
         self.truth = truth
         self.gain = gain
         self.max_speed = config.max_speed
+        self.half_period = 0.5 / config.control_rate
         desired = np.array(config.desired_distances, dtype=float)
         nbrs = truth.neighbors(0.0)
-        # The formation is rigid: the target keeps its offset from neighbour 1 (eq. 6).
-        target = least_squares_target(nbrs, desired)
-        self._offset = target - nbrs[0]
+        # The formation is rigid: the target is a formation-fixed point (eq. 6).
+        self._target0 = least_squares_target(nbrs, desired)
 
     def target(self, t: float) -> FloatArray:
         """The least-squares target ``x*`` at time ``t`` (world frame)."""
-        result: FloatArray = self.truth.neighbors(t)[0] + self._offset
+        result: FloatArray = self.truth.follow(self._target0[None, :], np.array([t]))[0]
         return result
 
     def add_range(self, link: int, t: float, value: float) -> str:
@@ -66,10 +71,11 @@ class OracleController:
         return 'ignored'
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
-        """Command ``R(theta)^T sat(v + k_p (x* - x_0))`` in agent 0's frame."""
+        """Command ``R(theta)^T sat(v*(t + h/2) + k_p (x* - x_0))`` in agent 0's frame."""
         truth = self.truth
         x0 = truth.x0  # the simulator advances the truth to t before calling update
-        world = truth.formation_velocity(t) + self.gain * (self.target(t) - x0)
+        feed_forward = truth.point_velocity(self._target0, t + self.half_period)
+        world = feed_forward + self.gain * (self.target(t) - x0)
         saturated = False
         speed = math.hypot(float(world[0]), float(world[1]))
         if self.max_speed > 0.0 and speed > self.max_speed:
