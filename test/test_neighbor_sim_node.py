@@ -211,3 +211,61 @@ def test_integrates_cmd_vel_in_agent0_frame(sim: Observer) -> None:
             expected_dir))
         assert cos > math.cos(math.radians(2.0)), (moved, expected)
         assert np.linalg.norm(moved) == pytest.approx(np.linalg.norm(expected), rel=0.15)
+
+
+def test_follows_a_rotating_path(tmp_path: Path) -> None:
+    """
+    path_segments, path_repeat and formation_rotates reach the node: its truth poses are the
+    core's ``Truth`` on that path (the same as ``simulate``), oriented along the path heading.
+    """
+    from formation_keeper.core.config import ScenarioConfig
+    from formation_keeper.core.scenario import Truth
+
+    turn_rate = 0.1         # rad/s: the heading tells the simulated time (for 62.8 s)
+    path = [100.0, 0.4, turn_rate]
+    truth = Truth(ScenarioConfig.from_params({**SCENARIO, 'path_segments': path,
+                                              'path_repeat': True,
+                                              'formation_rotates': True}))
+    heading0 = truth.motion.heading0
+    namespace = 'path_test'
+    argv = [sys.executable, '-m', 'formation_keeper.nodes.neighbor_sim', '--ros-args',
+            '-r', f'__ns:=/{namespace}', '--params-file', str(CONFIG),
+            '-p', f'path_segments:={path}', '-p', 'path_repeat:=true',
+            '-p', 'formation_rotates:=true']
+    context = Context()
+    rclpy.init(args=[], context=context, domain_id=DOMAIN_ID)
+    log = tmp_path / 'neighbor_sim_path.log'
+    poses: dict[str, list[PoseStamped]] = {n: [] for n in NAMES}
+    with open(log, 'w') as out:
+        proc = subprocess.Popen(argv, env=_environment(), stdout=out, stderr=subprocess.STDOUT)
+        node = Node('neighbor_sim_path_observer', context=context)
+        executor = SingleThreadedExecutor(context=context)
+        executor.add_node(node)
+        for n in NAMES:
+            node.create_subscription(PoseStamped, f'/{namespace}/truth/{n}',
+                                     lambda m, n=n: poses[n].append(m), 10)
+        try:
+            end = time.monotonic() + DISCOVERY_TIMEOUT
+            while time.monotonic() < end and min(len(p) for p in poses.values()) < 20:
+                executor.spin_once(timeout_sec=0.02)
+        finally:
+            executor.shutdown(timeout_sec=1.0)
+            node.destroy_node()
+            rclpy.try_shutdown(context=context)
+            proc.send_signal(signal.SIGINT)
+            code = proc.wait(timeout=10)
+    assert code == 0, log.read_text()
+    assert min(len(p) for p in poses.values()) >= 20, log.read_text()
+    stamps = [conv.time_to_seconds(m.header.stamp) for m in poses['n1']]
+    assert stamps[-1] - stamps[0] > 0.5
+    # The poses of one publication share a stamp.
+    by_stamp = [{conv.time_to_seconds(m.header.stamp): m for m in poses[n]} for n in NAMES]
+    common = sorted(set(by_stamp[0]).intersection(*by_stamp[1:]))
+    assert len(common) >= 15
+    for stamp in common:
+        msgs = [b[stamp] for b in by_stamp]
+        yaw = 2.0 * math.atan2(msgs[0].pose.orientation.z, msgs[0].pose.orientation.w)
+        assert all(2.0 * math.atan2(m.pose.orientation.z, m.pose.orientation.w)
+                   == pytest.approx(yaw) for m in msgs)
+        t = ((yaw - heading0) % (2.0 * math.pi)) / turn_rate     # simulated time of the poses
+        assert np.array([_xy(m) for m in msgs]) == pytest.approx(truth.neighbors(t), abs=1e-6)

@@ -1,9 +1,11 @@
 """
 The ``neighbor_sim`` node: the truth of a scenario, for running the supervisor without robots.
 
-It moves the neighbours (eq. 1) and agent 0, which integrates the velocity command it receives
-(eq. 2, in agent 0's own frame, rotated by the hidden ``agent0_heading``), and measures noisy
-ranges with the core's noise model.
+It moves the neighbours (eq. 1, or along the formation path of ``path_segments``, turning the
+shape with it if ``formation_rotates``: the core's :class:`~formation_keeper.core.scenario.Truth`,
+the same as the headless ``simulate``) and agent 0, which integrates the velocity command it
+receives (eq. 2, in agent 0's own frame, rotated by the hidden ``agent0_heading``), and measures
+noisy ranges with the core's noise model.
 
 Topics (relative names):
 
@@ -15,7 +17,8 @@ Topics (relative names):
   UWB ranges carry ``radiation_type = ULTRASOUND`` by convention (see
   :mod:`formation_keeper.nodes.conversions`), ``field_of_view = 0`` and
   ``variance = noise_std^2``;
-* ``truth/agent0`` and ``truth/<neighbor>`` (``geometry_msgs/PoseStamped`` in ``world_frame``)
+* ``truth/agent0`` and ``truth/<neighbor>`` (``geometry_msgs/PoseStamped`` in ``world_frame``;
+  a neighbour's orientation is the path heading if the formation rotates, else the identity)
   and ``truth/range_error`` (``std_msgs/Float64``, sqrt(sum_i (||x_i - x_0|| - d_i)^2), only if
   ``desired_distances`` is set) at :data:`POSE_RATE`; ``truth/markers``
   (``visualization_msgs/MarkerArray``) at :data:`MARKER_RATE`;
@@ -252,8 +255,9 @@ class NeighborSimNode(Node):
         neighbors = self.truth.neighbors(t)
         self._agent0_pub.publish(conv.pose_stamped(self.truth.x0, self.truth.heading, stamp,
                                                    self.world_frame))
+        yaw = self.truth.formation_heading(t) if self.truth.rotates else 0.0
         for pub, p in zip(self._neighbor_pubs, neighbors):
-            pub.publish(conv.pose_stamped(p, 0.0, stamp, self.world_frame))
+            pub.publish(conv.pose_stamped(p, yaw, stamp, self.world_frame))
         if self._error_pub is not None and self.desired is not None:
             error = range_error_norm(neighbors, self.truth.x0, self.desired)
             self._error_pub.publish(conv.float64(error))
