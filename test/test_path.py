@@ -1,10 +1,11 @@
 """
 The formation path model (core/path.py, core/scenario.py ``Truth``): closed forms, repetition,
-rotation, the constant-velocity case unchanged, the oracle on paths.
+rotation, the constant-velocity case unchanged, the oracle on paths, the sweep carrying a path.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -18,6 +19,7 @@ from formation_keeper.core.geometry import rotation
 from formation_keeper.core.path import FormationPath, initial_heading
 from formation_keeper.core.scenario import formation_scenario, Truth
 from formation_keeper.core.simulate import simulate
+from formation_keeper.sweep.trials import BaseScenario, make_trials, run_trial
 
 ROOT = Path(__file__).resolve().parents[1]
 MANOEUVRES = ROOT / 'config' / 'manoeuvres.yaml'
@@ -244,3 +246,23 @@ def test_oracle_feed_forward_matters_on_a_rotating_formation() -> None:
 
     run = simulate(scn, sup, 40.0, controller_factory=factory)
     assert run.metrics['steady_rms_range_error_m'] > 1e-3
+
+
+def test_sweep_carries_the_path_of_its_base() -> None:
+    """A trial of a base with a path has the same path; the oracle runs it."""
+    base = BaseScenario.from_file(MANOEUVRES)
+    assert base.start_distance == pytest.approx(8.0, abs=1e-3)
+    trials = make_trials(base, 2, ('heading', 'formation'), seed=3, controllers=('oracle',),
+                         duration=20.0)
+    rotating = ScenarioConfig.from_params({**load_params_file(MANOEUVRES)['neighbor_sim'],
+                                           'formation_rotates': True})
+    for trial in trials:
+        scn, _ = trial.configs()
+        assert scn.path_segments == base.scenario.path_segments
+        assert scn.path_repeat and not scn.formation_rotates
+        assert scn.formation_velocity == base.scenario.formation_velocity
+    trial = make_trials(dataclasses.replace(base, scenario=rotating), 1, (), seed=3,
+                        controllers=('oracle',), duration=20.0)[0]
+    assert trial.configs()[0].formation_rotates
+    (row,) = run_trial(trial)
+    assert row['error'] == '' and row['first_reach_time_s'] is not None

@@ -24,8 +24,11 @@ Every trial draws every value, varied or not, in one fixed order from
 ``numpy.random.default_rng([seed, trial])``, so a trial is the same whatever is varied, however
 many jobs run it and on which machine. What is not varied comes from ``CONFIG``; the desired
 distances are always the exact ones of the trial's target (``formation_scenario``), so a file's
-rounded distances do not add a miss-alignment. The duration is fixed (:data:`DEFAULT_DURATION`):
-a 30 m start at 2 m/s takes 15 s, the rest is settling and the steady half.
+rounded distances do not add a miss-alignment. The formation's motion is the base's
+(``formation_velocity`` and its path: ``path_segments``, ``path_repeat``,
+``formation_rotates``); :class:`BaseScenario` fits the true formation at t = 0. The duration is
+fixed (:data:`DEFAULT_DURATION`): a 30 m start at 2 m/s takes 15 s, the rest is settling and the
+steady half.
 """
 
 from __future__ import annotations
@@ -138,7 +141,10 @@ class Trial:
             'range_rate': self.rate, 'noise_std': self.noise_std, 'seed': self.seed,
             'noise_bound': scn.noise_bound, 'outlier_rate': scn.outlier_rate,
             'outlier_min': scn.outlier_min, 'outlier_max': scn.outlier_max,
-            'dropout_rate': scn.dropout_rate, 'range_bias': list(scn.range_bias)}
+            'dropout_rate': scn.dropout_rate, 'range_bias': list(scn.range_bias),
+            # The base's path: it starts at the heading of formation_velocity (passed below).
+            'path_segments': [v for segment in scn.path_segments for v in segment],
+            'path_repeat': scn.path_repeat, 'formation_rotates': scn.formation_rotates}
         skip = {'neighbor_names', 'desired_distances', 'nominal_neighbor_positions',
                 'target_side'}
         supervisor_overrides: dict[str, Any] = {}
