@@ -137,7 +137,7 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('manoeuvre_sigmas', DOUBLE, 4.0, '',
           'A manoeuvre is detected when the fast offset estimate exceeds this many times its '
           'running RMS on station (and manoeuvre_radius).', 0.0, 100.0),
-    _spec('manoeuvre_radius', DOUBLE, 0.1, 'm',
+    _spec('manoeuvre_radius', DOUBLE, 0.07, 'm',
           'Smallest fast offset estimate that counts as a manoeuvre.', 0.0, 100.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
           'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
@@ -392,7 +392,7 @@ class SupervisorConfig:
     track_drift_radius: float = 0.05
     manoeuvre_filter_time: float = 0.2
     manoeuvre_sigmas: float = 4.0
-    manoeuvre_radius: float = 0.1
+    manoeuvre_radius: float = 0.07
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0

@@ -117,6 +117,33 @@ class RangeLinks:
         return tuple(float(t - s.last_time) if math.isfinite(s.last_time) else math.inf
                      for s in self.stats)
 
+    def error_covariance(self) -> FloatArray | None:
+        """
+        Covariance of the noise on ``e`` (eq. 7, differenced as eq. 13), per sample (m^4).
+
+        ``e_i = y_i^2 - d_i^2`` has noise ``2 y_i eps_i``; each link's noise standard deviation
+        ``sigma_i`` is its gate's running mean absolute residual (measured 0.87-1.03 sigma for
+        Gaussian noise at 10-100 Hz). Differencing against the last link adds its variance to
+        every entry. None until every gate has a residual scale (and with the gates off).
+        """
+        var = []
+        for s, g in zip(self.stats, self.gates):
+            if not g.period > 0.0:
+                return None
+            var.append(4.0 * (g.scale * s.held) ** 2)
+        if len(var) == 2:
+            return np.diag(var)
+        return np.diag(var[:-1]) + var[-1]
+
+    def sample_period(self) -> float:
+        """The mean of the links' sample periods (s; NaN until every gate has one)."""
+        total = 0.0
+        for g in self.gates:
+            if not g.period > 0.0:
+                return math.nan
+            total += g.period
+        return total / len(self.gates)
+
     def error(self) -> FloatArray:
         """
         ``e`` of eq. 7 from the held ranges: ``y_i^2 - d_i^2``, differenced for n >= 3.

@@ -54,9 +54,14 @@ class GainSchedule(Protocol):
     def reset(self, clear_counters: bool = False) -> None:
         """Back to the initial gains; the change count survives unless asked."""
 
-    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
+    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
+               noise: Callable[[float], float]) -> bool:
         """
         Advance by one step ``h`` ending at ``t``; return whether the gains changed.
+
+        ``noise(tau)`` is the variance (m^2) of the offset estimate's noise after a first-order
+        low-pass filter of time constant ``tau`` (NaN while unknown), evaluated only by
+        schedules that need it.
 
         ``offset`` is ``Ĝ^+ e``, the estimate of agent 0's offset from its target (eq. 13:
         ``e = G x̄_0`` without errors). ``saturated`` is the saturation flag of the tick before
@@ -95,7 +100,8 @@ class FixedGains:
     def reset(self, clear_counters: bool = False) -> None:
         """Nothing to reset."""
 
-    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
+    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
+               noise: Callable[[float], float]) -> bool:
         """Never changes the gains."""
         return False
 
@@ -126,9 +132,12 @@ class StationSchedule:
     """
 
     wants_offset = True
-    # Time constant of the running mean square of the fast offset on station (s); it learns
-    # only from values below the detection limit, so a slow drift cannot raise the limit.
+    # How often the predicted noise of the offset estimate is re-evaluated (s).
+    NOISE_PERIOD = 0.2
+    # Time constant of the learnt variance of the fast offset (s), and its cap (times the
+    # predicted one).
     NOISE_TIME = 20.0
+    LEARNT_CAP = 2.0
     # Manoeuvre memory: each detection multiplies the calm times by MEMORY_GAIN (at most
     # MEMORY_MAX); the factor relaxes back to 1 with time constant MEMORY_TIME (s). A formation
     # that manoeuvres again and again (steps, stop-and-go, an arc) keeps the tracking gains; one
@@ -201,6 +210,8 @@ class StationSchedule:
         self._offset = (math.nan, math.nan)
         self._fast = (0.0, 0.0)
         self._fast_ms = math.nan
+        self._predicted = math.nan
+        self._noise_at = -math.inf
         self._since = math.nan
         self._memory = 1.0
 
@@ -220,7 +231,8 @@ class StationSchedule:
             self._since = t
         return t - self._since >= duration
 
-    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool) -> bool:
+    def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
+               noise: Callable[[float], float]) -> bool:
         """Low-pass the offset estimate and apply the rules of the class docstring."""
         ex, ey = offset
         if math.isnan(self._offset[0]):
@@ -250,6 +262,9 @@ class StationSchedule:
         elif distance > self.exit_radius:
             return self._switch(0 if self.track is not None else -1)
         self._memory = 1.0 + (self._memory - 1.0) * math.exp(-h / self.MEMORY_TIME)
+        if not t - self._noise_at < self.NOISE_PERIOD:
+            self._noise_at = t
+            self._predicted = noise(self.manoeuvre_filter_time)
         manoeuvre = self._manoeuvre(h)
         if self.track is not None and rung > 0 and manoeuvre:
             self.manoeuvres += 1
@@ -257,11 +272,13 @@ class StationSchedule:
             return self._switch(0)
         # The slow offset's noise: the fast one's, averaged over filter_time instead of
         # manoeuvre_filter_time (white noise), times the same number of sigmas.
+        fast_ms = self.noise if not math.isnan(self.noise) else 0.0
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
-            self._fast_ms * self.manoeuvre_filter_time / self.filter_time))
+            fast_ms * self.manoeuvre_filter_time / self.filter_time))
         if rung > 0 and distance > drift:
             # A bias the slower rung cannot hold (an arc: a steady acceleration): one rung up.
-            self._memory = min(self._memory * math.sqrt(self.MEMORY_GAIN), self.MEMORY_MAX)
+            # Not a manoeuvre: the memory is left alone (a transient after coming down would
+            # otherwise keep the fine gains away for minutes).
             return self._switch(rung - 1)
         last = len(self._rungs) - 1
         if rung < last:
@@ -273,30 +290,49 @@ class StationSchedule:
 
     def _manoeuvre(self, h: float) -> bool:
         """
-        Whether the fast offset has left the noise it shows on station (see the class).
+        Whether the fast offset has left its noise (see the class).
 
-        The noise is the running variance of the fast offset about its running mean, so a
-        steady bias (an arc on a slow rung) is not learnt as noise; both learn only from
-        values inside the limit.
+        Its noise is the larger of two figures: the measurement noise predicted from the range
+        noise the gates measure, through the error model (eq. 13) and the fast filter; and the
+        variance learnt from the fast offset about its running mean (which adds the station's
+        own small motion), capped at :data:`LEARNT_CAP` times the prediction, so that a
+        manoeuvre, a transient or a steady bias cannot raise the limit much. The fast filter
+        lags a ramp by its time constant; the difference of the two filters measures the ramp's
+        slope, and extrapolating by that lag gives the offset now.
         """
         fx, fy = self._fast
-        floor = self.manoeuvre_radius ** 2
+        predicted = self._predicted if not math.isnan(self._predicted) else 0.0
         if math.isnan(self._fast_ms):
-            self._fast_ms = floor / max(self.manoeuvre_sigmas, 1.0) ** 2
+            self._fast_ms = predicted
             self._fast_mean = (fx, fy)
             self._noise_samples = 0
-        limit = max(floor, self.manoeuvre_sigmas ** 2 * self._fast_ms)
-        if fx * fx + fy * fy > limit:
+        learnt = min(self._fast_ms, self.LEARNT_CAP * predicted) if predicted > 0.0 \
+            else self._fast_ms
+        variance = max(predicted, learnt)
+        limit = max(self.manoeuvre_radius ** 2, self.manoeuvre_sigmas ** 2 * variance)
+        ox, oy = self._offset
+        k = self.manoeuvre_filter_time / max(self.filter_time - self.manoeuvre_filter_time,
+                                             1e-9)
+        px, py = fx + k * (fx - ox), fy + k * (fy - oy)
+        if px * px + py * py > limit * (1.0 + k) ** 2:
             return True
-        # A plain mean over the first samples, then forgetting over NOISE_TIME.
-        self._noise_samples += 1
-        rate = max(min(1.0, h / self.NOISE_TIME), 1.0 / self._noise_samples)
-        mx, my = self._fast_mean
-        mx += rate * (fx - mx)
-        my += rate * (fy - my)
-        self._fast_mean = (mx, my)
-        self._fast_ms += rate * ((fx - mx) ** 2 + (fy - my) ** 2 - self._fast_ms)
+        if fx * fx + fy * fy <= limit:
+            # A plain mean over the first samples, then forgetting over NOISE_TIME.
+            self._noise_samples += 1
+            rate = max(min(1.0, h / self.NOISE_TIME), 1.0 / self._noise_samples)
+            mx, my = self._fast_mean
+            mx += rate * (fx - mx)
+            my += rate * (fy - my)
+            self._fast_mean = (mx, my)
+            self._fast_ms += rate * ((fx - mx) ** 2 + (fy - my) ** 2 - self._fast_ms)
         return False
+
+    @property
+    def noise(self) -> float:
+        """The fast offset's noise variance in use (m^2; NaN before the station)."""
+        predicted = self._predicted if not math.isnan(self._predicted) else 0.0
+        return max(predicted, min(self._fast_ms, self.LEARNT_CAP * predicted)
+                   if predicted > 0.0 else self._fast_ms)
 
 
 def _fixed(config: SupervisorConfig, n_e: int) -> FixedGains:

@@ -303,7 +303,7 @@ class Supervisor:
         schedule = self.schedule
         if h > 0.0 and schedule.wants_offset:
             ex, ey = (self.logic.g_pinv @ self._e).tolist()
-            if schedule.update(t, h, (ex, ey), self._saturated):
+            if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise):
                 self.monitor.lambda0 = schedule.gains.rate
         self._t_prev = t
         self._saturated = saturated
@@ -341,6 +341,21 @@ class Supervisor:
         e_before = self._e
         self._e = self.intake.error()
         self.schedule.gains.estimator.shift_readout(self._z1, self._e - e_before)
+
+    def _offset_noise(self, tau: float) -> float:
+        """
+        Variance (m^2) of the noise of ``Ĝ^+ e`` low-passed with time constant ``tau``.
+
+        ``Ĝ^+ Cov(e) Ĝ^+T`` from the links' measured noise (eq. 13), times the variance ratio
+        of a first-order filter on a sequence that changes every sample period (or tick):
+        ``max(h, period) / (2 tau)``. NaN while the links have no noise estimate.
+        """
+        cov = self.intake.error_covariance()
+        if cov is None:
+            return math.nan
+        g = self.logic.g_pinv
+        step = max(1.0 / self.config.control_rate, self.intake.sample_period())
+        return float(np.trace(g @ cov @ g.T)) * min(1.0, step / (2.0 * tau))
 
     def _applied_rate(self) -> FloatArray:
         """The rate of the command over the last step: the ``u`` that drove E (Sec. 9.5)."""
