@@ -1,11 +1,13 @@
 """
 The manoeuvre targets, measured: arcs, heading steps, stop-and-go, rotating formations.
 
-Usage: ``python benchmarks/bench_manoeuvres.py [--triangles N] [--seeds N] [--duration S]
-[--controllers supervisor oracle ekf] [--json FILE]``. For every class, triangle and seed it runs
-the headless closed loop (5 cm Gaussian range noise, 50 Hz, full-circle heading uncertainty,
-agent 0 starting 5-10 m from its target, the supervisor parameters of config/default.yaml) and
-prints, per class and controller, the figures the targets are stated in:
+Usage: ``python benchmarks/bench_manoeuvres.py [--config FILE] [--triangles N] [--seeds N]
+[--duration S] [--controllers supervisor oracle ekf] [--json FILE]``. For every class, triangle
+and seed it runs the headless closed loop (5 cm Gaussian range noise, 50 Hz, full-circle heading
+uncertainty, agent 0 starting 5-10 m from its target, the supervisor parameters of ``--config``:
+config/manoeuvres.yaml, whose supervisor has the station schedule's tracking gains, by default;
+config/default.yaml for the fine mode alone) and prints, per class and controller, the figures
+the targets are stated in:
 
 * ``arc`` (radius 10-20 m, 0.5 m/s, translating) and ``arc_rotating`` (radius 15-25 m,
   0.4 m/s, ``formation_rotates``): steady RMS of the range-error norm (second half of the run)
@@ -32,6 +34,7 @@ import time
 from typing import Any
 
 import numpy as np
+import yaml
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -42,7 +45,7 @@ from formation_keeper.core.scenario import formation_scenario  # noqa: E402
 from formation_keeper.core.simulate import simulate  # noqa: E402
 from formation_keeper.sweep import random_triangle  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'manoeuvres.yaml'
 THRESHOLD = 0.10      # m: "under 10 cm"
 QUARTER = math.pi / 4
 
@@ -146,22 +149,33 @@ def _meets(kind: str, fig: dict[str, Any]) -> bool:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('--config', default=str(CONFIG),
+                        help='parameters file whose supervisor section is used '
+                        '(config/manoeuvres.yaml)')
     parser.add_argument('--triangles', type=int, default=3, help='triangles per class (3)')
     parser.add_argument('--seeds', type=int, default=3, help='seeds per triangle (3)')
     parser.add_argument('--duration', type=float, default=120.0, help='simulated s (120)')
     parser.add_argument('--classes', nargs='+', default=list(TARGETS), choices=list(TARGETS))
     parser.add_argument('--controllers', nargs='+', default=['supervisor', 'oracle', 'ekf'])
+    parser.add_argument('--set', action='append', default=[], metavar='NAME=VALUE',
+                        help='override a supervisor parameter (repeatable), e.g. '
+                        'track_estimator_margin=0')
     parser.add_argument('--json', default=None, help='write every run to this JSON file')
     args = parser.parse_args()
     limit_blas_threads()
-    base = ScenarioFile.load(CONFIG)
+    overrides = {}
+    for item in args.set:
+        name, _, value = item.partition('=')
+        overrides[name.strip()] = yaml.safe_load(value)
+    base = ScenarioFile.load(args.config, {'supervisor': overrides})
     runs = []
     started = time.perf_counter()
     for kind in args.classes:
         for controller in args.controllers:
             figs = [run_case(kind, tri, seed, controller, args.duration, base)
                     for tri in range(args.triangles) for seed in range(args.seeds)]
-            runs.append({'class': kind, 'controller': controller, 'runs': figs})
+            runs.append({'class': kind, 'controller': controller, 'config': args.config,
+                         'overrides': overrides, 'runs': figs})
             keys = [k for k in figs[0] if k != 'manoeuvres']
             cells = []
             for k in keys:

@@ -1,8 +1,9 @@
 # formation_keeper manoeuvring scenario: the default triangle on a zigzag path.
 #
-# The same formation, agent 0 and supervisor as config/default.yaml; only the formation's motion
-# differs: instead of the paper's constant velocity (eq. 1) it follows a path of segments
-# [duration_s, speed_mps, turn_rate_radps, ...] (README, "Manoeuvring formations").
+# The same formation and agent 0 as config/default.yaml; the formation's motion differs: instead
+# of the paper's constant velocity (eq. 1) it follows a path of segments
+# [duration_s, speed_mps, turn_rate_radps, ...] (README, "Manoeuvring formations"); and the
+# supervisor adds the tracking gains of the station schedule (docs/algorithm.md Sec. 10).
 # Run it with `formation-keeper simulate config/manoeuvres.yaml --duration 120 --out DIR`, or
 # `formation-keeper launch config/manoeuvres.yaml`. Units are SI (REP 103). ROS 2 needs the
 # floating-point arrays written with a decimal point (9.0, not 9).
@@ -52,3 +53,6 @@
     heading_uncertainty: 3.14159          # rad half-width: the full circle
     geometry_tolerance: 0.05              # m
     max_speed: 2.0                        # m/s
+    # The station gain schedule: fast tracking gains whenever the formation manoeuvres, walked
+    # down to the fine gains when calm (0 = off, the fine mode alone, as in default.yaml).
+    track_estimator_margin: 2.5           # 1/s

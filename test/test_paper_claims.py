@@ -45,9 +45,8 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: 
     """
     Claim 1: with no errors, x_0 -> x* at least as fast as exp(-lambda_0 t), to < 1e-4 m.
 
-    With the paper's constant gains (no fine or tracking mode), at the rate lambda_0; with the
-    gain schedule of the defaults, the last metres are covered with the fine gains, at their
-    rate.
+    With the paper's constant gains (no fine mode), at the rate lambda_0; with the gain
+    schedule of the defaults, the last metres are covered with the fine gains, at their rate.
     """
     rng = np.random.default_rng(100 + case)
     shape = random_triangle(rng)
@@ -57,8 +56,7 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: 
         velocity=rng.uniform(-0.5, 0.5, 2), start_distance=rng.uniform(1.0, 15.0),
         start_bearing=rng.uniform(0, 2 * math.pi), heading=rng.uniform(-math.pi, math.pi),
         supervisor_overrides={'max_speed': 0.0,
-                              **({} if fine else {'fine_estimator_margin': 0.0,
-                                                  'track_estimator_margin': 0.0})})
+                              **({} if fine else {'fine_estimator_margin': 0.0})})
     controller = Supervisor(sup)
     res = simulate(scn, sup, 80.0, controller=controller, track_target=True)
     dist = np.linalg.norm(res.agent0 - res.target, axis=1)

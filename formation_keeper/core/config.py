@@ -105,10 +105,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'How long the offset estimate must stay inside fine_enter_radius.', 0.0, 1000.0),
     _spec('fine_filter_time', DOUBLE, 1.0, 's',
           'Time constant of the low-pass filter on the offset estimate.', 1e-3, 1000.0),
-    _spec('track_estimator_margin', DOUBLE, 2.5, '1/s',
-          'lambda of the tracking mode (gain schedule, beyond the paper): fast gains that follow '
-          'a formation that turns, stops or changes heading; used on the way in from '
-          'track_enter_radius and whenever a manoeuvre is detected on station; 0 = none.',
+    _spec('track_estimator_margin', DOUBLE, 0.0, '1/s',
+          'lambda of the tracking mode (the station gain schedule, beyond the paper): fast '
+          'gains that follow a formation that turns, stops or changes heading, used from '
+          'track_enter_radius on the way in and whenever a manoeuvre is detected on station, '
+          'walked down to the fine gains when calm. 0 = off (the fine mode alone); 2.5 for '
+          'manoeuvring formations (config/manoeuvres.yaml, docs/algorithm.md Sec. 10).',
           0.0, 100.0),
     _spec('track_convergence_rate', DOUBLE, 0.05, '1/s',
           'lambda_0 of the tracking mode, below track_estimator_margin.', 1e-4, 100.0),
@@ -382,7 +384,7 @@ class SupervisorConfig:
     fine_exit_radius: float = 0.6
     fine_hold_time: float = 2.0
     fine_filter_time: float = 1.0
-    track_estimator_margin: float = 2.5
+    track_estimator_margin: float = 0.0
     track_convergence_rate: float = 0.05
     track_enter_radius: float = 1.0
     track_exit_radius: float = 2.0

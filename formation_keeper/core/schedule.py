@@ -330,6 +330,8 @@ class StationSchedule:
     @property
     def noise(self) -> float:
         """The fast offset's noise variance in use (m^2; NaN before the station)."""
+        if math.isnan(self._fast_ms):
+            return self._predicted
         predicted = self._predicted if not math.isnan(self._predicted) else 0.0
         return max(predicted, min(self._fast_ms, self.LEARNT_CAP * predicted)
                    if predicted > 0.0 else self._fast_ms)

@@ -1,0 +1,183 @@
+"""The station gain schedule as a state machine, driven by synthetic offset estimates."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from formation_keeper.core.discretisation import Gains
+from formation_keeper.core.schedule import StationSchedule
+
+H = 0.02
+
+
+def _gains(margin: float, rate: float) -> Gains:
+    return Gains(2, margin, rate, H)
+
+
+def _schedule(track: bool = True, fine: bool = True) -> StationSchedule:
+    ladder = [_gains(1.0, 0.05), _gains(0.4, 0.045)] if track and fine else []
+    return StationSchedule(
+        _gains(0.6, 0.2), _gains(0.12, 0.04) if fine else None,
+        _gains(2.5, 0.05) if track else None, enter_radius=0.2, exit_radius=0.6, hold_time=2.0,
+        filter_time=1.0, track_enter_radius=1.0, track_exit_radius=2.0, track_hold_time=0.5,
+        calm_time=0.6, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0, manoeuvre_radius=0.07,
+        ladder=ladder, drift_radius=0.05)
+
+
+def _run(s: StationSchedule, t0: float, seconds: float, offset: tuple[float, float],
+         noise: float = 1e-4, saturated: bool = False) -> tuple[float, list[str]]:
+    """Feed a constant offset for ``seconds``; return the end time and the modes entered."""
+    modes = []
+    t = t0
+    for _ in range(int(round(seconds / H))):
+        t += H
+        if s.update(t, H, offset, saturated, lambda tau: noise):
+            modes.append(s.mode)
+    return t, modes
+
+
+def test_way_in_tracks_then_walks_down_to_fine_when_calm() -> None:
+    """Coarse -> track below 1 m, then every rung down to fine, slower rungs waiting longer."""
+    s = _schedule()
+    t, modes = _run(s, 0.0, 3.0, (1.5, 0.0))
+    assert s.mode == 'coarse' and not modes
+    s.reset()
+    t, modes = _run(s, 0.0, 0.4, (0.5, 0.0))
+    assert s.mode == 'coarse'                     # hold time 0.5 s not reached
+    t, modes = _run(s, t, 0.2, (0.5, 0.0))
+    assert modes == ['track']
+    t_calm = t
+    times = []
+    for _ in range(60):
+        t, modes = _run(s, t, 0.2, (0.0, 0.0))
+        times += [(t, m) for m in modes]
+    assert [m for _, m in times] == ['ladder1', 'ladder2', 'fine']
+    waits = [b - a for a, b in zip([t_calm] + [x for x, _ in times], [x for x, _ in times])]
+    # 0.6 s x 2.5 / lambda of the rung once calm (the first also waits for the slow filter).
+    assert waits[1] == pytest.approx(1.5, abs=0.21) and waits[2] == pytest.approx(3.75, abs=0.21)
+    assert s.manoeuvres == 0 and s.changes == 4
+
+
+def test_saturation_keeps_the_coarse_gains() -> None:
+    """No station while the command saturates."""
+    s = _schedule()
+    _run(s, 0.0, 3.0, (0.1, 0.0), saturated=True)
+    assert s.mode == 'coarse'
+
+
+def test_a_manoeuvre_on_a_slow_rung_goes_back_to_tracking_and_is_remembered() -> None:
+    """A jump of the fast offset above 4 sigma (and 7 cm) -> track; the next calm lasts longer."""
+    s = _schedule()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    assert s.mode == 'fine'
+    t, modes = _run(s, t, 0.5, (0.15, 0.0))
+    assert modes == ['track'] and s.manoeuvres == 1
+    # The memory: the tracking rung now waits four times longer before coming down.
+    t0 = t
+    while s.mode == 'track':
+        t, _ = _run(s, t, H, (0.0, 0.0))
+    assert t - t0 >= 4 * 0.6 * 0.9
+
+
+def test_the_noise_sets_the_manoeuvre_limit() -> None:
+    """With noisy ranges the same offset jump is noise, not a manoeuvre (scale-independent)."""
+    s = _schedule()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0), noise=0.05 ** 2)
+    assert s.mode == 'fine'
+    t, modes = _run(s, t, 0.5, (0.15, 0.0), noise=0.05 ** 2)
+    assert 'track' not in modes and s.manoeuvres == 0
+    assert s.noise == pytest.approx(0.05 ** 2)
+
+
+def test_a_bias_the_rung_cannot_hold_goes_one_rung_up() -> None:
+    """A slow offset above the drift radius on a slow rung: one rung up, not to tracking."""
+    s = _schedule()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    assert s.mode == 'fine'
+    # Rises slowly (no jump of the fast offset): 6 cm after a few seconds.
+    modes: list[str] = []
+    for i in range(300):
+        t, m = _run(s, t, H, (0.06 * min(1.0, i / 200), 0.0))
+        modes += m
+    assert modes[0] == 'ladder2' and s.manoeuvres == 0
+
+
+def test_far_from_the_station_the_papers_gains_return() -> None:
+    """Above the tracking exit radius: coarse."""
+    s = _schedule()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    assert s.mode == 'track'
+    t, modes = _run(s, t, 5.0, (3.0, 0.0))
+    assert modes[-1] == 'coarse'
+
+
+def test_without_tracking_gains_it_is_the_fine_mode() -> None:
+    """Coarse -> fine inside 0.2 m for 2 s, back above 0.6 m (the second session's rule)."""
+    s = _schedule(track=False)
+    assert set(s.modes) == {'coarse', 'fine'}
+    t, modes = _run(s, 0.0, 1.9, (0.1, 0.0))
+    assert not modes
+    t, modes = _run(s, t, 0.3, (0.1, 0.0))
+    assert modes == ['fine']
+    t, modes = _run(s, t, 3.0, (1.0, 0.0))
+    assert modes == ['coarse']
+
+
+def test_clearing_reset() -> None:
+    """reset(clear_counters=True) forgets changes, manoeuvres and the memory."""
+    s = _schedule()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    _run(s, t, 0.5, (0.15, 0.0))
+    assert s.changes > 0 and s.manoeuvres == 1
+    s.reset()
+    assert s.mode == 'coarse' and s.manoeuvres == 1
+    s.reset(clear_counters=True)
+    assert (s.changes, s.manoeuvres) == (0, 0) and math.isnan(s.noise)
+
+
+# ----------------------------------------------------------------------- closed loop (reduced)
+def _manoeuvre_run(kind: str, seed: int) -> dict[str, float]:
+    """One run of benchmarks/bench_manoeuvres.py's class on the default triangle."""
+    from pathlib import Path
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'benchmarks'))
+    import bench_manoeuvres as bench
+
+    from formation_keeper.core.config import ScenarioFile
+    base = ScenarioFile.load(bench.CONFIG)
+    return bench.run_case(kind, 0, seed, 'supervisor', 90.0, base)
+
+
+@pytest.mark.parametrize('seed', [0, 1])
+def test_station_schedule_follows_heading_steps(seed: int) -> None:
+    """45 degree steps every 10 s at 0.4 m/s: peaks <= 0.4 m, under 10 cm in 6 s, RMS 10 cm."""
+    fig = _manoeuvre_run('steps', seed)
+    assert fig['manoeuvres'] >= 5
+    assert fig['peak_m'] <= 0.4 and fig['recovery_s'] <= 6.0, fig
+    assert fig['rms_after_first_m'] <= 0.10, fig
+
+
+def test_station_schedule_keeps_a_rotating_convoy() -> None:
+    """A rotating formation on an arc of >= 15 m at 0.4 m/s: steady RMS <= 10 cm."""
+    fig = _manoeuvre_run('arc_rotating', 0)
+    assert fig['steady_rms_m'] <= 0.10, fig
+
+
+def test_station_schedule_on_arcs_and_stops_measured() -> None:
+    """
+    Arcs and stop-and-go: what the schedule reaches today, as a guard against regressions.
+
+    Neither meets its target yet (arcs: steady RMS <= 3 cm; stops: peaks <= 0.4 m after every
+    one): docs/benchmarks.md has the figures. The fine mode alone gives 0.5 m and 1.2 m here.
+    """
+    arc = _manoeuvre_run('arc', 0)
+    assert arc['steady_rms_m'] <= 0.07, arc
+    stops = _manoeuvre_run('stop_go', 0)
+    assert stops['rms_after_first_m'] <= 0.13 and stops['peak_m'] <= 0.6, stops
