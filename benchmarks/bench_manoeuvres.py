@@ -92,17 +92,28 @@ def _figures(t: np.ndarray, err: np.ndarray, onsets: list[float]) -> dict[str, A
         'rms_after_first_m': (float(np.sqrt(np.mean(err[t >= first] ** 2)))
                               if below.size else math.inf)}
     if onsets:
+        # Per manoeuvre once the run is under 10 cm: the peak before the next one, and the
+        # time from its onset to the end of its last excursion over 10 cm before the next
+        # onset; an excursion still going on at the next onset counts whole (to its end,
+        # inf if the run ends above).
         peaks, recoveries = [], []
-        for a, b in zip(onsets, onsets[1:] + [t[-1]]):
+        above = err >= THRESHOLD
+        n = len(err)
+        for a, b in zip(onsets, onsets[1:]):
             if a < first or b > t[-1]:
+                continue        # before the first convergence, or cut by the end of the run
+            idx = np.nonzero((t >= a) & (t < b))[0]
+            if not idx.size:
                 continue
-            window = (t >= a) & (t < b)
-            if not window.any():
+            peaks.append(float(err[idx].max()))
+            hits = idx[above[idx]]
+            if not hits.size:
+                recoveries.append(0.0)
                 continue
-            e, tw = err[window], t[window]
-            peaks.append(float(e.max()))
-            above = np.nonzero(e >= THRESHOLD)[0]
-            recoveries.append(float(tw[above[-1]] - a) if above.size else 0.0)
+            end = int(hits[-1]) + 1
+            while end < n and above[end]:
+                end += 1
+            recoveries.append(float(t[end] - a) if end < n else math.inf)
         out['peak_m'] = max(peaks) if peaks else math.inf
         out['recovery_s'] = max(recoveries) if recoveries else math.inf
         out['manoeuvres'] = len(peaks)

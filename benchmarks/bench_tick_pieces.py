@@ -47,8 +47,8 @@ def main() -> None:
         '_integrate (row systems + monitor)': per_call(lambda: sup._integrate(h)),
         'add_range (one sample, gate)': per_call(lambda: sup.add_range(0, t, held[0])),
         'intake.error (error vector)': per_call(sup.intake.error),
-        'schedule.update (fine mode)': per_call(lambda: schedule.update(t, h, (0.0, 0.0),
-                                                                        False)),
+        'schedule.update (fine mode)': per_call(lambda: schedule.update(
+            t, h, (0.0, 0.0), False, sup._offset_noise)),
     }
     clock = [t]
 
@@ -61,7 +61,7 @@ def main() -> None:
     sup._integrate = lambda step: False  # type: ignore[method-assign]
     e = sup.intake.error()
     sup.intake.error = lambda: e  # type: ignore[method-assign]
-    schedule.update = lambda now, step, offset, saturated: False  # type: ignore[method-assign]
+    schedule.update = lambda now, step, offset, sat, noise: False  # type: ignore[method-assign]
     sup.logic.idle = lambda dt: True  # type: ignore[method-assign]
     figures['update without the pieces above'] = per_call(bare_update)
     for name, value in figures.items():

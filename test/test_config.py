@@ -46,6 +46,13 @@ GOOD = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284,
     ({'geometry_tolerance': 5.0}, 'geometry_tolerance'),
     ({'estimator_margni': 1.0}, 'estimator_margni'),
     ({'max_range': 0.01}, 'max_range'),
+    ({'track_estimator_margin': 2.5, 'track_convergence_rate': 3.0}, 'track_convergence_rate'),
+    ({'track_estimator_margin': 2.5, 'track_enter_radius': 3.0}, 'track_exit_radius'),
+    ({'track_estimator_margin': 0.1}, 'track_estimator_margin'),
+    ({'track_estimator_margin': 2.5, 'manoeuvre_filter_time': 1.0}, 'manoeuvre_filter_time'),
+    ({'track_estimator_margin': 2.5, 'manoeuvre_sigmas': 0.0, 'manoeuvre_radius': 0.0},
+     'manoeuvre_radius'),
+    ({'track_drift_radius': 0.0}, 'track_drift_radius'),
 ])
 def test_bad_supervisor_parameter_is_named(change: dict, parameter: str) -> None:
     """Each mistake raises ConfigError whose message names the parameter."""

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
+import numpy as np
 import pytest
 
 from formation_keeper.core.discretisation import Gains
@@ -93,8 +95,8 @@ def test_the_noise_sets_the_manoeuvre_limit() -> None:
     assert s.noise == pytest.approx(0.05 ** 2)
 
 
-def test_a_bias_the_rung_cannot_hold_goes_one_rung_up() -> None:
-    """A slow offset above the drift radius on a slow rung: one rung up, not to tracking."""
+def test_a_bias_the_rung_cannot_hold_climbs_back_without_a_manoeuvre() -> None:
+    """A slow offset above the drift radius: up the ladder rung by rung, not counted."""
     s = _schedule()
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
@@ -104,7 +106,10 @@ def test_a_bias_the_rung_cannot_hold_goes_one_rung_up() -> None:
     for i in range(300):
         t, m = _run(s, t, H, (0.06 * min(1.0, i / 200), 0.0))
         modes += m
-    assert modes[0] == 'ladder2' and s.manoeuvres == 0
+    # One rung per tick while the slow offset stays above the limit: back to tracking.
+    assert modes[:3] == ['ladder2', 'ladder1', 'track'] and s.manoeuvres == 0
+    memory_before = s._memory
+    assert memory_before < 1.5                    # a drift does not feed the memory
 
 
 def test_far_from_the_station_the_papers_gains_return() -> None:
@@ -138,7 +143,48 @@ def test_clearing_reset() -> None:
     s.reset()
     assert s.mode == 'coarse' and s.manoeuvres == 1
     s.reset(clear_counters=True)
-    assert (s.changes, s.manoeuvres) == (0, 0) and math.isnan(s.noise)
+    assert (s.changes, s.manoeuvres) == (0, 0) and math.isnan(s.noise) and s._memory == 1.0
+
+
+def test_tracking_gains_without_fine_gains() -> None:
+    """A schedule with tracking gains only: coarse -> track -> coarse, nothing below."""
+    s = _schedule(fine=False)
+    assert set(s.modes) == {'coarse', 'track'}
+    t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, more = _run(s, t, 20.0, (0.0, 0.0))
+    assert modes + more == ['track']
+    t, modes = _run(s, t, 5.0, (3.0, 0.0))
+    assert modes == ['coarse']
+
+
+def test_the_schedule_a_configuration_asks_for() -> None:
+    """fixed, fine_mode or station, from the gains a configuration gives."""
+    from formation_keeper.core.config import SupervisorConfig
+    from formation_keeper.core.schedule import schedule_name
+    cfg = SupervisorConfig.from_params(
+        {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284, 5.4641],
+         'nominal_neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.4641]})
+    assert schedule_name(cfg) == 'fine_mode'
+    assert schedule_name(dataclasses.replace(cfg, track_estimator_margin=2.5)) == 'station'
+    assert schedule_name(dataclasses.replace(cfg, fine_estimator_margin=0.0)) == 'fixed'
+
+
+def test_gate_scale_estimates_the_range_noise() -> None:
+    """The gates' residual scale, which predicts the offset noise, is about sigma (10-100 Hz)."""
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.simulate import simulate
+    from formation_keeper.core.supervisor import Supervisor
+    f = ScenarioFile.load('config/default.yaml')
+    for sigma, rate in ((0.02, 10.0), (0.05, 50.0), (0.1, 100.0)):
+        scn = dataclasses.replace(f.scenario, noise_std=sigma, range_rate=rate, seed=3)
+        cfg = dataclasses.replace(f.supervisor, control_rate=rate)
+        sup = Supervisor(cfg)
+        simulate(scn, cfg, 40.0, controller=sup)
+        scales = [g.scale / sigma for g in sup.intake.gates]
+        assert all(0.6 < x < 1.5 for x in scales), (sigma, rate, scales)
+        assert sup.intake.sample_period() == pytest.approx(1.0 / rate, rel=0.05)
+        cov = sup.intake.error_covariance()
+        assert cov is not None and cov.shape == (2, 2) and np.all(np.linalg.eigvalsh(cov) > 0)
 
 
 # ----------------------------------------------------------------------- closed loop (reduced)

@@ -124,21 +124,23 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'How long the offset estimate must stay inside track_enter_radius.', 0.0, 1000.0),
     _spec('track_calm_time', DOUBLE, 0.6, 's',
           'Calm time of the tracking rung: the gains go one rung down towards the fine mode '
-          'once the offset estimate has stayed inside fine_enter_radius this long, times '
-          'track_estimator_margin / lambda of the rung.', 0.0, 1000.0),
+          'once the offset estimate has stayed inside half the drift limit this long, times '
+          'track_estimator_margin / lambda of the rung, times the manoeuvre memory.',
+          0.0, 1000.0),
     _spec('track_ladder_steps', INTEGER, 3, '',
           'Intermediate designs between the tracking and the fine gains (geometric in lambda '
           'and lambda_0), walked down one by one when calm.', 0, 20),
     _spec('track_drift_radius', DOUBLE, 0.05, 'm',
           'On a rung below the tracking one, a low-passed offset estimate above this (a bias the '
-          'slower gains cannot hold, e.g. on an arc) sends the gains one rung up; going down '
-          'needs it below half of this.', 0.0, 100.0),
+          'slower gains cannot hold, e.g. on an arc) sends the gains back up the ladder; going '
+          'down needs it below half of this (4 sigma of its noise if larger).', 1e-3, 100.0),
     _spec('manoeuvre_filter_time', DOUBLE, 0.2, 's',
           'Time constant of the fast low-pass filter on the offset estimate that detects a '
-          'manoeuvre in the fine mode.', 1e-3, 100.0),
+          'manoeuvre on the rungs below the tracking one; below fine_filter_time.', 1e-3, 100.0),
     _spec('manoeuvre_sigmas', DOUBLE, 4.0, '',
-          'A manoeuvre is detected when the fast offset estimate exceeds this many times its '
-          'running RMS on station (and manoeuvre_radius).', 0.0, 100.0),
+          'A manoeuvre is detected when the lag-compensated fast offset estimate exceeds this '
+          "many times its noise (predicted from the links' range noise, at most doubled by the "
+          'variance it shows) and manoeuvre_radius.', 0.0, 100.0),
     _spec('manoeuvre_radius', DOUBLE, 0.07, 'm',
           'Smallest fast offset estimate that counts as a manoeuvre.', 0.0, 100.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
@@ -455,6 +457,20 @@ class SupervisorConfig:
                               f'{v["track_convergence_rate"]} must be below '
                               f'track_estimator_margin = {v["track_estimator_margin"]} (or set '
                               'track_estimator_margin to 0: no tracking mode)')
+        if v['track_estimator_margin'] > 0.0 and v['fine_estimator_margin'] > 0.0 and \
+                v['track_estimator_margin'] <= v['fine_estimator_margin']:
+            raise ConfigError('track_estimator_margin', f'the tracking gains must be faster than '
+                              f'the fine ones (fine_estimator_margin = '
+                              f'{v["fine_estimator_margin"]}), got {v["track_estimator_margin"]}')
+        if v['track_estimator_margin'] > 0.0 and \
+                v['manoeuvre_filter_time'] >= v['fine_filter_time']:
+            raise ConfigError('manoeuvre_filter_time', f'must be below fine_filter_time '
+                              f'({v["fine_filter_time"]} s): the detector compares the two '
+                              'filters')
+        if v['track_estimator_margin'] > 0.0 and \
+                v['manoeuvre_sigmas'] <= 0.0 and v['manoeuvre_radius'] <= 0.0:
+            raise ConfigError('manoeuvre_radius', 'with manoeuvre_sigmas 0 it must be positive, '
+                              'or every tick would count as a manoeuvre')
         if v['track_estimator_margin'] > 0.0 and \
                 v['track_exit_radius'] <= v['track_enter_radius']:
             raise ConfigError('track_exit_radius', f'must exceed track_enter_radius '

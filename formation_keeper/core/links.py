@@ -122,14 +122,15 @@ class RangeLinks:
         Covariance of the noise on ``e`` (eq. 7, differenced as eq. 13), per sample (m^4).
 
         ``e_i = y_i^2 - d_i^2`` has noise ``2 y_i eps_i``; each link's noise standard deviation
-        ``sigma_i`` is its gate's running mean absolute residual (measured 0.87-1.03 sigma for
-        Gaussian noise at 10-100 Hz). Differencing against the last link adds its variance to
-        every entry. None until every gate has a residual scale (and with the gates off).
+        ``sigma_i`` is its gate's running mean absolute residual (about sigma for Gaussian
+        noise: ``test_gate_scale_estimates_the_range_noise``). Differencing against the last
+        link adds its variance to every entry. None until every gate has a residual scale
+        (always with the gates off: the station schedule then learns the noise alone).
         """
         var = []
         for s, g in zip(self.stats, self.gates):
-            if not g.period > 0.0:
-                return None
+            if not (g.period > 0.0 and g.scale > 0.0):
+                return None     # no residual yet, or the tracker just restarted
             var.append(4.0 * (g.scale * s.held) ** 2)
         if len(var) == 2:
             return np.diag(var)

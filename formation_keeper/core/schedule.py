@@ -120,15 +120,23 @@ class StationSchedule:
     * coarse -> track: the slow offset has stayed below ``track_enter_radius`` for
       ``track_hold_time`` without saturation (with no tracking gains: coarse -> fine below
       ``enter_radius`` for ``hold_time``, the fine mode of the second session);
-    * one rung down the ladder towards ``fine``: the slow offset has stayed below
-      ``enter_radius`` for ``calm_time`` times lambda_track / lambda of the rung (slower rungs
-      wait longer, as their transients last longer): going down gradually lets the estimator
-      error of each rung decay before the next, slower one, where a jump from fast to slow gains
-      would leave the fast estimator's velocity noise to a slow loop;
-    * back to ``track`` from any lower rung: a manoeuvre, the fast offset above
-      ``manoeuvre_sigmas`` times its running RMS on station and above ``manoeuvre_radius``;
+    * one rung down the ladder towards ``fine``: the slow offset has stayed inside half the
+      drift limit (below) for ``calm_time`` times lambda_track / lambda of the rung times the
+      manoeuvre memory (slower rungs wait longer, as their transients last longer): going down
+      gradually lets the estimator error of each rung decay before the next, slower one, where
+      a jump from fast to slow gains would leave the fast estimator's velocity noise to a slow
+      loop;
+    * back to ``track`` from any lower rung: a manoeuvre, the lag-compensated fast offset
+      above ``manoeuvre_sigmas`` times its noise (predicted from the links' range noise, see
+      :meth:`_manoeuvre`) and above ``manoeuvre_radius``;
+    * up the ladder when the slow offset exceeds the drift limit, ``track_drift_radius`` or
+      ``manoeuvre_sigmas`` times the slow offset's noise, whichever is larger (a bias the rung
+      cannot hold, e.g. an arc's);
     * track -> coarse above ``track_exit_radius``; from the lower rungs, above ``exit_radius``
       to ``track`` (to ``coarse`` without tracking gains).
+
+    ``fine_enter_radius`` and ``fine_hold_time`` serve the fine mode without tracking gains (the
+    second session's rule); with them the calm rule above replaces it.
     """
 
     wants_offset = True
@@ -151,7 +159,7 @@ class StationSchedule:
                  filter_time: float, track_enter_radius: float = math.inf,
                  track_exit_radius: float = math.inf, track_hold_time: float = 0.0,
                  calm_time: float = 0.0, manoeuvre_filter_time: float = 0.2,
-                 manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.1,
+                 manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.07,
                  ladder: Sequence[Gains] = (), drift_radius: float = math.inf) -> None:
         if fine is None and track is None:
             raise ValueError('a station schedule needs fine or tracking gains')
@@ -261,12 +269,14 @@ class StationSchedule:
                 return self._switch(-1)
         elif distance > self.exit_radius:
             return self._switch(0 if self.track is not None else -1)
+        if self.track is None:
+            return False        # the fine mode: nothing else to decide (and nothing to pay)
         self._memory = 1.0 + (self._memory - 1.0) * math.exp(-h / self.MEMORY_TIME)
         if not t - self._noise_at < self.NOISE_PERIOD:
             self._noise_at = t
             self._predicted = noise(self.manoeuvre_filter_time)
         manoeuvre = self._manoeuvre(h)
-        if self.track is not None and rung > 0 and manoeuvre:
+        if rung > 0 and manoeuvre:
             self.manoeuvres += 1
             self._memory = min(self._memory * self.MEMORY_GAIN, self.MEMORY_MAX)
             return self._switch(0)
@@ -276,9 +286,11 @@ class StationSchedule:
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
         if rung > 0 and distance > drift:
-            # A bias the slower rung cannot hold (an arc: a steady acceleration): one rung up.
-            # Not a manoeuvre: the memory is left alone (a transient after coming down would
-            # otherwise keep the fine gains away for minutes).
+            # A bias the slower rung cannot hold (an arc: a steady acceleration): up the
+            # ladder, one rung per tick while the slow offset stays above the limit, which in
+            # practice is straight back to the tracking gains (the slow filter needs about a
+            # second to fall). Not a manoeuvre: the memory is left alone (a transient after
+            # coming down would otherwise keep the fine gains away for minutes).
             return self._switch(rung - 1)
         last = len(self._rungs) - 1
         if rung < last:
