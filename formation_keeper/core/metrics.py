@@ -1,7 +1,14 @@
-"""Truth-based run metrics (the keys of ``metrics.json``)."""
+"""
+Truth-based run metrics: the keys of ``metrics.json``, and the response to manoeuvres.
+
+:func:`run_metrics` gives the keys of ``metrics.json``; :func:`manoeuvre_response`, the
+sweep's figures of how a run answers the formation's manoeuvres (the onsets of
+:mod:`formation_keeper.core.path`), from the same time series.
+"""
 
 from __future__ import annotations
 
+import math
 from typing import Any
 
 import numpy as np
@@ -10,6 +17,8 @@ from numpy.typing import NDArray
 FloatArray = NDArray[np.float64]
 
 DEFAULT_THRESHOLD = 0.05
+#: The range-error norm a run must be back under after a manoeuvre, m.
+RECOVERY_RADIUS = 0.10
 
 
 def convergence_time(t: FloatArray, err: FloatArray, threshold: float) -> float | None:
@@ -45,3 +54,53 @@ def run_metrics(t: FloatArray, err: FloatArray, switches: int, gated: int,
         'duration_s': float(t[-1] - t[0]),
         'ghat_stayed_in_parameter_set': bool(ghat_in_set),
     }
+
+
+def manoeuvre_response(t: FloatArray, err: FloatArray, onsets: FloatArray,
+                       threshold: float = DEFAULT_THRESHOLD,
+                       radius: float = RECOVERY_RADIUS) -> dict[str, Any]:
+    """
+    How a run answers manoeuvres: the largest error after them and the slowest way back.
+
+    Only the ``onsets`` after the run first reached ``threshold`` count (before that it is
+    still converging); each opens a window that lasts to the next onset (or the end of the
+    run). Returns
+
+    * ``manoeuvres_counted``: the number of counted onsets;
+    * ``peak_after_manoeuvre_m``: the largest ``err`` in their windows;
+    * ``recovery_time_s``: the longest, over the counted onsets, of the time from an onset back
+      under ``radius``: 0 if ``err`` stays within ``radius`` through its window, else from the
+      onset to the first sample at or under ``radius`` after the first one above it in the
+      window (which may lie beyond the window); ``inf`` if the run ends before that.
+
+    Both figures are None when no onset counts (never reached, or no manoeuvre after).
+    """
+    t = np.asarray(t, dtype=float)
+    err = np.asarray(err, dtype=float)
+    reached = np.nonzero(err <= threshold)[0]
+    counted = np.asarray(onsets, dtype=float)
+    if reached.size:
+        counted = counted[counted > t[reached[0]]]
+    else:
+        counted = counted[:0]
+    if counted.size == 0:
+        return {'manoeuvres_counted': 0, 'peak_after_manoeuvre_m': None,
+                'recovery_time_s': None}
+    starts = np.searchsorted(t, counted, side='left')
+    ends = np.append(starts[1:], t.size)
+    peak = 0.0
+    recovery = 0.0
+    for onset, start, end in zip(counted, starts, ends):
+        window = err[start:end]
+        if window.size == 0:
+            continue
+        peak = max(peak, float(window.max()))
+        out = np.nonzero(window > radius)[0]
+        if out.size == 0:
+            continue
+        first_out = start + int(out[0])
+        back = np.nonzero(err[first_out:] <= radius)[0]
+        recovery = max(recovery, math.inf if back.size == 0
+                       else float(t[first_out + int(back[0])]) - float(onset))
+    return {'manoeuvres_counted': int(counted.size), 'peak_after_manoeuvre_m': peak,
+            'recovery_time_s': recovery}

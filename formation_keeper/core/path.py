@@ -51,6 +51,12 @@ Two motions share one interface (:class:`FormationMotion`), vectorised over time
   only (heading steps that cancel), and otherwise circles the fixed point
   :math:`D / (1 - e^{i\Delta})` of the rigid motion, staying bounded.
 
+The *onsets* of the manoeuvres (``onsets``, for the sweep's response metrics,
+:func:`formation_keeper.core.metrics.manoeuvre_response`) are the instants the formation leaves
+a constant velocity -- a straight line or a stop (a segment at turn rate 0, or a velocity in
+force) -- for another motion: each heading step starts one (its end, leaving a turn, does not),
+each stop and each go of a stop-and-go path one, an arc none after t = 0.
+
 numpy only; no state: every method is a pure function of the times.
 """
 
@@ -94,6 +100,9 @@ class FormationMotion(Protocol):
 
     def turn_rates(self, times: FloatArray) -> FloatArray:
         """``omega = dpsi/dt`` ((N,), rad/s)."""
+
+    def onsets(self, until: float) -> FloatArray:
+        """The manoeuvres' onsets in ``(0, until]`` (see the module docstring), ascending."""
 
 
 class PiecewiseVelocity:
@@ -141,6 +150,13 @@ class PiecewiseVelocity:
     def turn_rates(self, times: FloatArray) -> FloatArray:
         """Zero."""
         return np.zeros(np.shape(times))
+
+    def onsets(self, until: float) -> FloatArray:
+        """The changes in ``(0, until]`` that change the velocity."""
+        changed = np.any(self._velocities[1:] != self._velocities[:-1], axis=1)
+        starts = self._starts[1:][changed]
+        result: FloatArray = starts[(starts > 0.0) & (starts <= until)]
+        return result
 
 
 class FormationPath:
@@ -237,6 +253,34 @@ class FormationPath:
         k, _, _ = self._locate(times)
         result: FloatArray = self._rates[k]
         return result
+
+    def onsets(self, until: float) -> FloatArray:
+        """
+        Starts in ``(0, until]`` of the segments that leave a straight line or a stop.
+
+        A segment that lasts 0 s never moves the formation (unless it is the last one of a path
+        that does not repeat: its motion goes on); with ``path_repeat`` the first segment of a
+        period follows the last one of the previous period.
+        """
+        last = len(self.segments) - 1
+        legs = [(float(self._starts[k]), (speed, rate))
+                for k, (duration, speed, rate) in enumerate(self.segments)
+                if duration > 0.0 or (k == last and not self.repeat)]
+        previous = legs[-1][1] if self.repeat else None
+        out: list[float] = []
+        shift = 0.0
+        while True:
+            for start, motion in legs:
+                t = shift + start
+                if t > until:
+                    return np.array(out)
+                if previous is not None and previous[1] == 0.0 and motion != previous \
+                        and t > 0.0:
+                    out.append(t)
+                previous = motion
+            if not self.repeat:
+                return np.array(out)
+            shift += self.period
 
 
 def formation_motion(cfg: ScenarioConfig,
