@@ -213,13 +213,15 @@ def test_initial_heading_of_a_zero_velocity() -> None:
     {'path_segments': [200.0, 0.5, 0.1], 'formation_rotates': True},       # a turning convoy
     {'path_segments': [4.0, 0.5, 0.0, 1.0, 0.0, 0.0, 2.0, 0.4, 0.3],       # stop and go, turns
      'path_repeat': True, 'formation_rotates': True},
+    {'path_segments': [4.013, 0.5, 0.0, 1.0, 0.0, 0.0],    # its jumps fall inside holds
+     'path_repeat': True},
 ])
 def test_oracle_converges_to_zero_error_on_paths(overrides: dict) -> None:
     """
-    The oracle knows the target's velocity (rotation included): it stays the limit.
+    The oracle knows the target's motion (rotation included): it stays the limit.
 
-    Its feed-forward is the velocity at the middle of each hold, exact to O((omega h)^2); the
-    speed jumps of the stop-and-go path fall on control ticks.
+    Its feed-forward on a path is the target's mean velocity over each hold, so that the error
+    at the ticks contracts exactly, speed jumps inside a hold included.
     """
     scn, sup = formation_scenario(SHAPE, TARGET, offset=(10.0, 5.0), velocity=(0.3, 0.2),
                                   start_distance=4.0, heading=1.0,
@@ -234,18 +236,30 @@ def test_oracle_converges_to_zero_error_on_paths(overrides: dict) -> None:
     assert np.abs(run.target[late] - run.agent0[late]).max() < 1e-5
 
 
-def test_oracle_feed_forward_matters_on_a_rotating_formation() -> None:
-    """Feeding the path velocity alone (no rotation) leaves a lag: the test above can fail."""
-    overrides = {'path_segments': [200.0, 0.5, 0.1], 'formation_rotates': True}
+@pytest.mark.parametrize('overrides, translation_only, lag', [
+    ({'path_segments': [200.0, 0.5, 0.1], 'formation_rotates': True}, True, 1e-3),
+    ({'path_segments': [4.013, 0.5, 0.0, 1.0, 0.0, 0.0], 'path_repeat': True}, False, 1e-4),
+])
+def test_oracle_feed_forward_matters(overrides: dict, translation_only: bool,
+                                     lag: float) -> None:
+    """
+    A lesser feed-forward leaves a lag: the test above can fail.
+
+    The velocity of the middle of each hold (the oracle on a constant velocity): without the
+    rotation on a turning convoy; with it, on a stop-and-go path whose jumps fall inside holds.
+    """
     scn, sup = formation_scenario(SHAPE, TARGET, offset=(10.0, 5.0), velocity=(0.3, 0.2),
                                   start_distance=4.0, scenario_overrides=overrides)
 
     def factory(truth: Truth) -> OracleController:
-        truth.point_velocity = lambda point, t: truth.formation_velocity(t)  # type: ignore
-        return OracleController(truth, sup)
+        if translation_only:
+            truth.point_velocity = lambda point, t: truth.formation_velocity(t)  # type: ignore
+        oracle = OracleController(truth, sup)
+        oracle.on_path = False
+        return oracle
 
     run = simulate(scn, sup, 40.0, controller_factory=factory)
-    assert run.metrics['steady_rms_range_error_m'] > 1e-3
+    assert run.metrics['steady_rms_range_error_m'] > lag
 
 
 def test_sweep_carries_the_path_of_its_base() -> None:
