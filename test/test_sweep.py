@@ -99,6 +99,8 @@ def test_sweep_on_a_dask_local_cluster(tmp_path: Path) -> None:
     ({'trials': 0}, 'trials'),
     ({'jobs': 0}, 'jobs'),
     ({'duration': -1.0}, 'duration'),
+    ({'manoeuvres': ('arc', 'loop')}, "--manoeuvres: unknown key 'loop'"),
+    ({'manoeuvres': ()}, '--manoeuvres: name at least one'),
 ])
 def test_user_mistakes_are_formation_keeper_errors(kwargs: dict, match: str) -> None:
     args = {'config_path': CONFIG, 'trials': 1, 'progress': False, 'jobs': 1, **kwargs}
@@ -113,6 +115,14 @@ def test_cli_reports_a_bad_vary_key_without_a_traceback(capsys) -> None:  # noqa
     assert 'unknown key' in err and 'Traceback' not in err
 
 
+def test_cli_reports_an_unknown_manoeuvre_class_naming_the_option(capsys) -> None:  # noqa: ANN001
+    code = sweep.main([str(CONFIG), '--trials', '2', '--manoeuvres', 'arc', 'zigzag'])
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "--manoeuvres: unknown key 'zigzag'" in err and 'mixed' in err
+    assert 'Traceback' not in err and len(err.strip().splitlines()) == 1
+
+
 def test_register_adds_the_sweep_subcommand() -> None:
     import argparse
     parser = argparse.ArgumentParser()
@@ -125,6 +135,10 @@ def test_register_adds_the_sweep_subcommand() -> None:
     assert sweep.parse_list(args.controllers, sweep.CONTROLLER_NAMES, 'c') == (
         'oracle', 'supervisor')
     assert args.scheduler == 'tcp://127.0.0.1:8786' and callable(args.func)
+    assert args.manoeuvres == ['straight']
+    args = parser.parse_args(['sweep', 'c.yaml', '--trials', '4', '--manoeuvres', 'arc,steps',
+                              'mixed'])
+    assert args.manoeuvres == ['arc,steps', 'mixed']
 
 
 def test_summary_statistics_and_targets() -> None:
@@ -149,8 +163,8 @@ def test_summary_statistics_and_targets() -> None:
 
 
 # The modules of formation_keeper/sweep, each importing only modules before it.
-SWEEP_LAYERS = ('columns', 'targets', 'trials', 'table', 'execution', 'plots', 'output', 'cli',
-                '__main__', '__init__')
+SWEEP_LAYERS = ('columns', 'targets', 'manoeuvres', 'trials', 'table', 'execution', 'plots',
+                'output', 'cli', '__main__', '__init__')
 
 
 def _imported_modules(tree: ast.Module) -> set[str]:
@@ -187,3 +201,135 @@ def test_sweep_modules_import_one_way_and_never_the_cli() -> None:
                            'print("formation_keeper.cli" in sys.modules)'],
                           capture_output=True, text=True, timeout=60, check=True)
     assert proc.stdout.strip() == 'False'
+
+
+def test_manoeuvre_draws_are_in_range_and_make_their_paths() -> None:
+    """Each class's parameters lie in the issue's ranges and give the path the class names."""
+    from formation_keeper.core.path import formation_motion
+    from formation_keeper.sweep import manoeuvres as man
+    base = sweep.BaseScenario.from_file(CONFIG)
+    heading0 = math.atan2(0.2, 0.3)      # the file's formation_velocity (0.3, 0.2)
+    default = sweep.make_trials(base, 40, sweep.VARY_KEYS, seed=2, controllers=['oracle'])
+    signs = {name: set() for name in man.MANOEUVRE_CLASSES}
+    for name in man.MANOEUVRE_CLASSES:
+        trials = sweep.make_trials(base, 40, sweep.VARY_KEYS, seed=2, controllers=['oracle'],
+                                   manoeuvres=(name,))
+        for trial, before in zip(trials, default):
+            m = trial.manoeuvre
+            assert m.name == name
+            # The rest of the trial does not depend on the manoeuvre.
+            assert trial.heading == before.heading and trial.shape == before.shape
+            assert trial.seed == before.seed and trial.noise_std == before.noise_std
+            scn, _ = trial.configs()
+            assert scn.path_segments == m.segments and scn.path_repeat == m.repeat
+            assert scn.formation_rotates == m.rotates
+            row = trial.parameters()
+            assert row['manoeuvre'] == name and row['rotates'] == m.rotates
+            if name == 'straight':
+                assert m.segments == () and not m.rotates
+                assert m.speed == pytest.approx(math.hypot(0.3, 0.2))
+                continue
+            assert formation_motion(scn).heading0 == pytest.approx(heading0)
+            assert [float(v) for v in row['path_segments'].split()] == pytest.approx(
+                [v for seg in m.segments for v in seg], rel=1e-5)
+            if name in ('arc', 'rotating'):
+                ((duration, speed, rate),) = m.segments
+                lo, hi = man.ARC_RADIUS if name == 'arc' else man.ROTATING_RADIUS
+                assert lo <= m.radius <= hi and lo >= (10.0 if name == 'arc' else 15.0)
+                assert speed == m.speed <= (0.5 if name == 'arc' else 0.4) and speed >= 0.2
+                assert duration == trial.duration and not m.repeat
+                assert abs(rate) == pytest.approx(speed / m.radius)
+                assert m.rotates == (name == 'rotating')
+                assert m.turn_deg == pytest.approx(math.degrees(rate * duration))
+                signs[name].add(rate > 0)
+            elif name == 'steps':
+                s = m.speed
+                assert 0.2 <= s <= 0.4 and m.repeat and not m.rotates and m.period == 20.0
+                turn = m.segments[1][2]
+                assert m.segments == ((9.0, s, 0.0), (1.0, s, turn), (9.0, s, 0.0),
+                                      (1.0, s, -turn))
+                assert abs(turn) == pytest.approx(math.pi / 4) and abs(m.turn_deg) == 45.0
+                signs[name].add(turn > 0)
+            else:
+                s, stop = m.speed, m.stop
+                assert 0.2 <= s <= 0.6 and 2.0 <= stop <= 5.0 and m.repeat
+                assert m.segments == ((10.0, s, 0.0), (stop, 0.0, 0.0))
+                assert m.period == pytest.approx(10.0 + stop) and not m.rotates
+    assert all(signs[n] == {True, False} for n in ('arc', 'steps', 'rotating'))
+
+
+def test_mixed_draws_every_class_with_the_parameters_of_each() -> None:
+    base = sweep.BaseScenario.from_file(CONFIG)
+    mixed = sweep.make_trials(base, 50, sweep.VARY_KEYS, seed=0, controllers=['oracle'],
+                              manoeuvres=sweep.MANOEUVRE_CLASSES)
+    counts = {n: sum(t.manoeuvre.name == n for t in mixed) for n in sweep.MANOEUVRE_CLASSES}
+    assert all(4 <= c <= 18 for c in counts.values()), counts
+    # A trial that draws an arc among five classes has the arc it has with arcs alone.
+    arcs = sweep.make_trials(base, 50, sweep.VARY_KEYS, seed=0, controllers=['oracle'],
+                             manoeuvres=('arc',))
+    for a, b in zip(mixed, arcs):
+        if a.manoeuvre.name == 'arc':
+            assert a.manoeuvre == b.manoeuvre
+    # The default is the base's motion, whatever the file: config/manoeuvres.yaml's zigzag.
+    zigzag = sweep.BaseScenario.from_file(CONFIG.parent / 'manoeuvres.yaml')
+    (trial,) = sweep.make_trials(zigzag, 1, (), seed=0, controllers=['oracle'])
+    assert trial.manoeuvre.name == 'straight'
+    assert trial.configs()[0].path_segments == zigzag.scenario.path_segments
+
+
+def test_a_mixed_sweep_reports_per_class(tmp_path: Path) -> None:
+    """5 short trials of two classes: rows with their manoeuvre, the per-class section, plot."""
+    out = tmp_path / 'mixed'
+    code = sweep.main([str(CONFIG), '--trials', '5', '--jobs', '1', '--duration', '40',
+                       '--controllers', 'oracle', '--manoeuvres', 'steps,stop_go',
+                       '--out', str(out), '--no-progress'])
+    assert code == 0
+    table = sweep.SweepTable.read_csv(out / 'sweep.csv', {'controllers': ['oracle'],
+                                                          'manoeuvres': ['steps', 'stop_go']})
+    assert {r['manoeuvre'] for r in table.rows} <= {'steps', 'stop_go'}
+    for row in table.rows:
+        assert not row['error']
+        assert row['manoeuvres_counted'] >= 2
+        assert row['peak_after_manoeuvre_m'] < 0.05 and row['recovery_time_s'] == 0.0
+        assert isinstance(row['path_segments'], str) and row['path_repeat'] is True
+    summary = (out / 'summary.md').read_text()
+    assert '## Per manoeuvre class' in summary and '| steps | oracle |' in summary
+    assert (out / 'manoeuvre_classes.png').stat().st_size > 0
+    assert 'class_summary' in (out / 'sweep.json').read_text()
+
+
+def test_per_class_summary() -> None:
+    rows = []
+    for trial, (cls, peak, recovery) in enumerate([
+            ('steps', 0.2, 1.0), ('steps', 0.4, math.inf), ('steps', None, None),
+            ('arc', None, None)]):
+        for name, ok in (('supervisor', trial % 2 == 0), ('oracle', True)):
+            rows.append({'trial': trial, 'controller': name, 'manoeuvre': cls,
+                         'convergence_time_s': 10.0 if ok else None,
+                         'steady_rms_range_error_m': 0.01 * (trial + 1),
+                         'first_reach_time_s': 5.0, 'success': ok, 'error': '',
+                         'peak_after_manoeuvre_m': peak if name == 'supervisor' else 0.0,
+                         'recovery_time_s': recovery if name == 'supervisor' else 0.0})
+    table = sweep.SweepTable(rows, {'controllers': ['supervisor', 'oracle'],
+                                    'manoeuvres': ['arc', 'steps']})
+    assert table.manoeuvres() == ['arc', 'steps'] and table.has_manoeuvres()
+    per = {(s['manoeuvre'], s['controller']): s for s in table.class_summary()}
+    steps = per[('steps', 'supervisor')]
+    assert steps['trials'] == 3 and steps['success_rate'] == pytest.approx(2 / 3)
+    assert steps['median_steady_rms_m'] == pytest.approx(0.02)
+    assert math.isinf(steps['median_convergence_all_s']) is False
+    assert steps['with_manoeuvres'] == 2
+    assert steps['median_peak_after_manoeuvre_m'] == pytest.approx(0.3)
+    assert steps['worst_peak_after_manoeuvre_m'] == pytest.approx(0.4)
+    assert math.isinf(steps['worst_recovery_s']) and math.isinf(steps['median_recovery_s'])
+    arc = per[('arc', 'supervisor')]
+    assert arc['trials'] == 1 and arc['success_rate'] == 0.0 and arc['with_manoeuvres'] == 0
+    assert math.isnan(arc['median_peak_after_manoeuvre_m'])
+    assert math.isinf(arc['median_convergence_all_s'])
+    text = table.markdown()
+    assert '| steps | supervisor | 3 | 66.7 % |' in text and '| inf |' in text
+    # A sweep of the base's motion alone has no per-class section.
+    straight = sweep.SweepTable([{**r, 'manoeuvre': 'straight'} for r in rows],
+                                {'controllers': ['supervisor', 'oracle'],
+                                 'manoeuvres': ['straight']})
+    assert not straight.has_manoeuvres() and 'Per manoeuvre class' not in straight.markdown()

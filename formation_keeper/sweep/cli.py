@@ -14,6 +14,7 @@ from typing import Any, Callable, Sequence
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
 from formation_keeper.entry import run_subcommand
 from formation_keeper.sweep.execution import run_sweep
+from formation_keeper.sweep.manoeuvres import DEFAULT_MANOEUVRES, MANOEUVRE_CLASSES, MIXED
 from formation_keeper.sweep.output import write_sweep
 from formation_keeper.sweep.targets import SUCCESS_RMS_BOUND
 from formation_keeper.sweep.trials import CONTROLLER_NAMES, DEFAULT_DURATION, VARY_KEYS
@@ -25,7 +26,7 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                       controllers=args.controllers, jobs=args.jobs, seed=args.seed,
                       duration=args.duration, scheduler_address=args.scheduler,
                       progress=not args.no_progress, threshold=args.threshold,
-                      rms_bound=args.rms_bound)
+                      rms_bound=args.rms_bound, manoeuvres=args.manoeuvres)
     files = write_sweep(table, args.out)
     print(table.markdown())
     print('wrote ' + ', '.join(str(f) for f in files))
@@ -44,6 +45,10 @@ def register(subparsers: Any, func: Callable[[argparse.Namespace], int] = cmd_sw
     p.add_argument('--controllers', nargs='+', default=[','.join(CONTROLLER_NAMES)],
                    help='controllers to run (space- or comma-separated): '
                    + ', '.join(CONTROLLER_NAMES) + ' (default all)')
+    p.add_argument('--manoeuvres', nargs='+', default=list(DEFAULT_MANOEUVRES),
+                   help='how the formations move, each trial drawing one of the classes '
+                   '(space- or comma-separated): ' + ', '.join(MANOEUVRE_CLASSES)
+                   + f', or {MIXED} for all (default: straight, the motion of CONFIG)')
     p.add_argument('--jobs', type=int, default=None,
                    help='local worker processes (default: the number of CPUs)')
     p.add_argument('--out', default='sweep', help='output directory (./sweep)')

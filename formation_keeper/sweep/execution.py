@@ -20,6 +20,12 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
+from formation_keeper.sweep.manoeuvres import (
+    DEFAULT_MANOEUVRES,
+    expand_classes,
+    MANOEUVRE_CLASSES,
+    MIXED,
+)
 from formation_keeper.sweep.table import SweepTable
 from formation_keeper.sweep.targets import SUCCESS_RMS_BOUND
 from formation_keeper.sweep.trials import (
@@ -127,20 +133,26 @@ def run_sweep(config_path: str | Path, trials: int,
               jobs: int | None = None, seed: int = 0, duration: float = DEFAULT_DURATION,
               scheduler_address: str | None = None, progress: bool = True,
               threshold: float = DEFAULT_THRESHOLD,
-              rms_bound: float = SUCCESS_RMS_BOUND) -> SweepTable:
+              rms_bound: float = SUCCESS_RMS_BOUND,
+              manoeuvres: str | Sequence[str] = DEFAULT_MANOEUVRES) -> SweepTable:
     """
     Run ``trials`` randomised scenarios around ``config_path`` with every controller.
 
-    ``vary`` and ``controllers`` are names (or comma-separated strings) from
-    :data:`VARY_KEYS` and :data:`CONTROLLER_NAMES`. Trials run in ``jobs`` local processes
-    (default ``os.cpu_count()``; 1 = in this process) or on the Dask scheduler at
-    ``scheduler_address``. Raises :class:`FormationKeeperError` for user mistakes. The rows
-    come back sorted by (trial, controller order).
+    ``vary``, ``controllers`` and ``manoeuvres`` are names (or comma-separated strings) from
+    :data:`VARY_KEYS`, :data:`CONTROLLER_NAMES` and
+    :data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES` (or ``mixed``: all of them).
+    Trials run in ``jobs`` local processes (default ``os.cpu_count()``; 1 = in this process) or
+    on the Dask scheduler at ``scheduler_address``. Raises :class:`FormationKeeperError` for
+    user mistakes. The rows come back sorted by (trial, controller order).
     """
     vary_keys = parse_list(vary, VARY_KEYS, '--vary')
     names = parse_list(controllers, CONTROLLER_NAMES, '--controllers')
     if not names:
         raise FormationKeeperError('--controllers: name at least one controller')
+    classes = expand_classes(parse_list(manoeuvres, MANOEUVRE_CLASSES + (MIXED,),
+                                        '--manoeuvres'))
+    if not classes:
+        raise FormationKeeperError('--manoeuvres: name at least one class')
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise FormationKeeperError(f'--trials must be a whole number >= 1, got {trials!r}')
     if jobs is None:
@@ -157,7 +169,7 @@ def run_sweep(config_path: str | Path, trials: int,
         raise FormationKeeperError(f'--vary formation draws triangles, but {config_path} has '
                                    f'{base.scenario.n} neighbours')
     trial_list = make_trials(base, trials, vary_keys, seed, names, duration, threshold,
-                             rms_bound)
+                             rms_bound, classes)
     started = time.perf_counter()
     rows: list[dict[str, Any]] = []
     bar = _progress(len(trial_list), progress)
@@ -177,6 +189,7 @@ def run_sweep(config_path: str | Path, trials: int,
     rows.sort(key=lambda r: (int(r['trial']), order.get(r['controller'], len(order))))
     meta = {'config': str(config_path), 'trials': trials, 'vary': list(vary_keys),
             'controllers': list(names), 'seed': seed, 'duration': duration,
-            'threshold': threshold, 'rms_bound': rms_bound, 'workers': workers,
+            'threshold': threshold, 'rms_bound': rms_bound, 'manoeuvres': list(classes),
+            'workers': workers,
             'wall_time_s': time.perf_counter() - started}
     return SweepTable(rows, meta)

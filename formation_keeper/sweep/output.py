@@ -1,11 +1,12 @@
 """
 A sweep's output directory: the table, the summary, the JSON and the plots, written together.
 
-``sweep.csv`` (one row per trial and controller: the scenario parameters, every metric of
-``simulate``, ``success``, ``first_reach_time_s``, ``wall_time_s``), ``sweep.parquet`` (if
-pyarrow is installed), ``summary.md``, ``sweep.json`` (the options, the summary and the
-targets) and the plots ``success_rate.png``, ``convergence_time.png``, ``steady_rms.png`` and
-``success_by_parameter.png``.
+``sweep.csv`` (one row per trial and controller: the scenario parameters and the manoeuvre,
+every metric of ``simulate``, ``success``, ``first_reach_time_s``, the response to the
+manoeuvres, ``wall_time_s``), ``sweep.parquet`` (if pyarrow is installed), ``summary.md``,
+``sweep.json`` (the options, the summary, the targets and, with manoeuvres, the per-class
+summary) and the plots ``success_rate.png``, ``convergence_time.png``, ``steady_rms.png``,
+``success_by_parameter.png`` and, with manoeuvres, ``manoeuvre_classes.png``.
 """
 
 from __future__ import annotations

@@ -1,12 +1,16 @@
 """
 The plots of a sweep: success rates, convergence-time and steady-RMS ECDFs, success by parameter.
 
+With manoeuvres, also the per-class figure: success, steady RMS and the peak after a manoeuvre
+per class and controller.
+
 matplotlib (Agg backend) is imported when :func:`write_plots` runs, not with the module.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -14,7 +18,10 @@ from formation_keeper.sweep.table import SweepTable, wilson_interval
 
 
 def write_plots(table: SweepTable, out: Path) -> list[Path]:
-    """success_rate.png, convergence_time.png, steady_rms.png, success_by_parameter.png."""
+    """
+    success_rate.png, convergence_time.png, steady_rms.png, success_by_parameter.png, and
+    manoeuvre_classes.png if the table has a class other than straight.
+    """
     import matplotlib
     matplotlib.use('Agg')
     import matplotlib.pyplot as plt
@@ -85,4 +92,54 @@ def write_plots(table: SweepTable, out: Path) -> list[Path]:
         files.append(out / 'success_by_parameter.png')
         fig.savefig(files[-1], dpi=110)
         plt.close(fig)
+    if table.has_manoeuvres():
+        files.append(_class_plot(table, out / 'manoeuvre_classes.png', plt))
     return files
+
+
+def _class_plot(table: SweepTable, path: Path, plt: Any) -> Path:
+    """Per class: success rate (bars), steady RMS and peak after a manoeuvre (box plots)."""
+    names = table.controllers()
+    classes = table.manoeuvres()
+    summary = {(s['manoeuvre'], s['controller']): s for s in table.class_summary()}
+    width = 0.8 / max(len(names), 1)
+    colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
+    fig, axes = plt.subplots(1, 3, figsize=(5.0 * 3, 4.2))
+    x = np.arange(len(classes))
+    for i, c in enumerate(names):
+        offset = (i - 0.5 * (len(names) - 1)) * width
+        rates = [100 * summary[(m, c)]['success_rate'] if (m, c) in summary else np.nan
+                 for m in classes]
+        axes[0].bar(x + offset, rates, width, label=c, color=colors[i % len(colors)])
+        for ax, column in ((axes[1], 'steady_rms_range_error_m'),
+                           (axes[2], 'peak_after_manoeuvre_m')):
+            data = [table.numeric(column, c, m) for m in classes]
+            data = [np.maximum(v[np.isfinite(v)], 1e-6) for v in data]
+            where = [k for k, v in enumerate(data) if v.size]
+            if not where:
+                continue
+            color = colors[i % len(colors)]
+            ax.boxplot([data[k] for k in where], positions=x[where] + offset,
+                       widths=0.9 * width, patch_artist=True, manage_ticks=False,
+                       boxprops={'facecolor': color, 'edgecolor': color},
+                       whiskerprops={'color': color}, capprops={'color': color},
+                       flierprops={'markeredgecolor': color, 'markersize': 3},
+                       medianprops={'color': 'k'})
+    axes[0].set_ylim(0, 110)
+    axes[0].set_ylabel('success rate (%)')
+    axes[0].legend(fontsize=8)
+    axes[1].set_ylabel('steady RMS range error, second half (m)')
+    axes[1].axhline(table.meta.get('rms_bound', 0.05), color='k', ls='--', lw=1)
+    axes[2].set_ylabel('peak range error after a manoeuvre (m)')
+    for ax in axes[1:]:
+        ax.set_yscale('log')
+        ax.grid(True, which='both', axis='y', alpha=0.3)
+    for ax in axes:
+        ax.set_xticks(x)
+        ax.set_xticklabels(classes)
+    fig.suptitle(f'{table.meta.get("trials", "?")} trials, by manoeuvre class (values '
+                 'floored at 1e-6 m)')
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

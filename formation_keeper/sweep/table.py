@@ -5,8 +5,9 @@ The sweep table and its statistics: per-controller summary, targets, breakdown, 
 :mod:`formation_keeper.sweep.columns`) and what produced them. It computes the per-controller
 summary (success and convergence rates, convergence times, steady RMS), the acceptance
 targets of :mod:`formation_keeper.sweep.targets`, the success rate by quartile of each varied
-parameter, and the text of ``summary.md`` and ``sweep.json``; it reads and writes ``sweep.csv``
-and writes ``sweep.parquet``.
+parameter, the per-class summary of a sweep with manoeuvres (the same figures and the response
+to the manoeuvres, per class and controller), and the text of ``summary.md`` and
+``sweep.json``; it reads and writes ``sweep.csv`` and writes ``sweep.parquet``.
 :func:`wilson_interval` gives the 95 % interval of a success rate.
 """
 
@@ -22,7 +23,7 @@ from typing import Any, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_keeper.sweep.columns import COLUMNS
+from formation_keeper.sweep.columns import COLUMNS, TEXT_COLUMNS
 from formation_keeper.sweep.targets import SETTLED_FRACTION, Target, TARGETS
 
 FloatArray = NDArray[np.float64]
@@ -41,38 +42,78 @@ class SweepTable:
         seen = {r['controller'] for r in self.rows}
         return [c for c in asked if c in seen] + sorted(seen - set(asked))
 
-    def column(self, name: str, controller: str | None = None) -> list[Any]:
-        """The values of one column (of one controller's rows), in trial order."""
-        return [r.get(name) for r in self.rows
-                if controller is None or r['controller'] == controller]
+    def manoeuvres(self) -> list[str]:
+        """Manoeuvre classes in the table, in the order they were asked for."""
+        asked = list(self.meta.get('manoeuvres', ()))
+        seen = {r['manoeuvre'] for r in self.rows if r.get('manoeuvre')}
+        return [m for m in asked if m in seen] + sorted(seen - set(asked))
 
-    def numeric(self, name: str, controller: str | None = None) -> FloatArray:
+    def column(self, name: str, controller: str | None = None,
+               manoeuvre: str | None = None) -> list[Any]:
+        """The values of one column (of one controller's rows, of one class), in trial order."""
+        return [r.get(name) for r in self.rows
+                if (controller is None or r['controller'] == controller)
+                and (manoeuvre is None or r.get('manoeuvre') == manoeuvre)]
+
+    def numeric(self, name: str, controller: str | None = None,
+                manoeuvre: str | None = None) -> FloatArray:
         """A numeric column as floats (None -> NaN)."""
         return np.array([math.nan if v is None or v == '' else float(v)
-                         for v in self.column(name, controller)], dtype=float)
+                         for v in self.column(name, controller, manoeuvre)], dtype=float)
 
     def summary(self) -> list[dict[str, Any]]:
         """Per controller: trials, success and convergence rates, convergence times, RMS."""
+        return [self._statistics(c) for c in self.controllers()]
+
+    def class_summary(self) -> list[dict[str, Any]]:
+        """
+        Per manoeuvre class and controller: the figures of :meth:`summary`, and the response.
+
+        The response to the manoeuvres, over the runs that have one (an onset after their first
+        reach of the threshold): the median and the largest ``peak_after_manoeuvre_m``, the
+        median and the largest ``recovery_time_s`` (inf: not back under 10 cm by the end).
+        """
         out = []
-        for c in self.controllers():
-            success = np.array([bool(v) for v in self.column('success', c)])
-            conv = self.numeric('convergence_time_s', c)
-            censored = np.where(np.isnan(conv), math.inf, conv)
-            rms = self.numeric('steady_rms_range_error_m', c)
-            finite = conv[~np.isnan(conv)]
-            reach = self.numeric('first_reach_time_s', c)
-            out.append({
-                'controller': c, 'trials': int(success.size),
-                'success_rate': float(success.mean()) if success.size else math.nan,
-                'converged_rate': float(np.mean(~np.isnan(conv))) if conv.size else math.nan,
-                'median_convergence_s': _median(finite),
-                'p95_convergence_s': _percentile(finite, 95),
-                'median_convergence_all_s': _median(censored),
-                'median_first_reach_s': _median(reach[~np.isnan(reach)]),
-                'median_steady_rms_m': _median(rms[~np.isnan(rms)]),
-                'p95_steady_rms_m': _percentile(rms[~np.isnan(rms)], 95),
-                'errors': int(sum(1 for v in self.column('error', c) if v))})
+        for m in self.manoeuvres():
+            for c in self.controllers():
+                entry = {'manoeuvre': m, **self._statistics(c, m)}
+                if not entry['trials']:
+                    continue
+                peak = self.numeric('peak_after_manoeuvre_m', c, m)
+                recovery = self.numeric('recovery_time_s', c, m)
+                peak, recovery = peak[~np.isnan(peak)], recovery[~np.isnan(recovery)]
+                entry.update({
+                    'with_manoeuvres': int(peak.size),
+                    'median_peak_after_manoeuvre_m': _median(peak),
+                    'worst_peak_after_manoeuvre_m': float(peak.max()) if peak.size else math.nan,
+                    'median_recovery_s': _median(recovery),
+                    'worst_recovery_s': float(recovery.max()) if recovery.size else math.nan})
+                out.append(entry)
         return out
+
+    def _statistics(self, c: str, manoeuvre: str | None = None) -> dict[str, Any]:
+        """The :meth:`summary` figures of controller ``c`` (on the trials of one class)."""
+        success = np.array([bool(v) for v in self.column('success', c, manoeuvre)])
+        conv = self.numeric('convergence_time_s', c, manoeuvre)
+        censored = np.where(np.isnan(conv), math.inf, conv)
+        rms = self.numeric('steady_rms_range_error_m', c, manoeuvre)
+        finite = conv[~np.isnan(conv)]
+        reach = self.numeric('first_reach_time_s', c, manoeuvre)
+        return {
+            'controller': c, 'trials': int(success.size),
+            'success_rate': float(success.mean()) if success.size else math.nan,
+            'converged_rate': float(np.mean(~np.isnan(conv))) if conv.size else math.nan,
+            'median_convergence_s': _median(finite),
+            'p95_convergence_s': _percentile(finite, 95),
+            'median_convergence_all_s': _median(censored),
+            'median_first_reach_s': _median(reach[~np.isnan(reach)]),
+            'median_steady_rms_m': _median(rms[~np.isnan(rms)]),
+            'p95_steady_rms_m': _percentile(rms[~np.isnan(rms)], 95),
+            'errors': int(sum(1 for v in self.column('error', c, manoeuvre) if v))}
+
+    def has_manoeuvres(self) -> bool:
+        """Whether the table has a class other than ``straight`` (its per-class section)."""
+        return bool(set(self.manoeuvres()) - {'straight'})
 
     def paired_ratio(self, numerator: str, denominator: str) -> float:
         """Median over trials of conv. time ratio (non-converged = inf; NaN if none)."""
@@ -177,12 +218,41 @@ class SweepTable:
                 lines.append(f'| {r["parameter"]} | [{r["low"]:.3g}, {r["high"]:.3g}] | '
                              + ' | '.join(f'{100 * r[c]:.1f} %' for c in names) + ' |')
             lines.append('')
+        if self.has_manoeuvres():
+            lines += self.class_markdown()
         return '\n'.join(lines)
+
+    def class_markdown(self) -> list[str]:
+        """The per-class section of summary.md (:meth:`class_summary`), as lines."""
+        lines = ['## Per manoeuvre class', '',
+                 'Manoeuvres drawn from: ' + ', '.join(self.meta.get('manoeuvres', ()))
+                 + '. Peak after manoeuvre: the largest range-error norm after an onset once '
+                 'the run has first reached the threshold; recovery: the time from an onset '
+                 'back under 10 cm (worst onset of the run); median and worst over the runs '
+                 'with such an onset (runs: how many), inf = not back by the end.', '',
+                 '| manoeuvre | controller | trials | success | converged | '
+                 'median conv., all (s) | median first reach (s) | median steady RMS (m) | '
+                 'runs | median peak after manoeuvre (m) | worst peak (m) | '
+                 'median recovery (s) | worst recovery (s) |',
+                 '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |']
+        for s in self.class_summary():
+            lines.append(
+                f'| {s["manoeuvre"]} | {s["controller"]} | {s["trials"]} | '
+                f'{100 * s["success_rate"]:.1f} % | {100 * s["converged_rate"]:.1f} % | '
+                f'{_fmt(s["median_convergence_all_s"])} | {_fmt(s["median_first_reach_s"])} | '
+                f'{_fmt(s["median_steady_rms_m"], 4)} | {s["with_manoeuvres"]} | '
+                f'{_fmt(s["median_peak_after_manoeuvre_m"], 4)} | '
+                f'{_fmt(s["worst_peak_after_manoeuvre_m"], 4)} | '
+                f'{_fmt(s["median_recovery_s"], 1)} | {_fmt(s["worst_recovery_s"], 1)} |')
+        lines.append('')
+        return lines
 
     def summary_json(self) -> str:
         """sweep.json: what produced the table, the per-controller summary and the targets."""
         meta = {**self.meta, 'summary': self.summary(),
                 'requirements': [list(r) for r in self.requirements()]}
+        if self.has_manoeuvres():
+            meta['class_summary'] = self.class_summary()
         return json.dumps(meta, indent=2, default=str) + '\n'
 
     def write_csv(self, path: Path) -> Path:
@@ -203,7 +273,8 @@ class SweepTable:
             return None
         data = {k: [r.get(k) for r in self.rows] for k in COLUMNS}
         for k in ('convergence_time_s', 'first_reach_time_s', 'steady_rms_range_error_m',
-                  'wall_time_s'):
+                  'wall_time_s', 'speed_mps', 'radius_m', 'turn_deg', 'period_s', 'stop_s',
+                  'peak_after_manoeuvre_m', 'recovery_time_s'):
             data[k] = [None if v is None else float(v) for v in data[k]]
         pq.write_table(pa.table(data), path)
         return path
@@ -222,14 +293,15 @@ class SweepTable:
 
 
 def _parse(key: str, value: str) -> Any:
-    if key in ('controller', 'shape', 'target', 'desired_distances', 'error'):
+    if key in TEXT_COLUMNS:
         return value
     if value == '':
         return None
     if value in ('True', 'False'):
         return value == 'True'
     number = float(value)
-    return int(number) if key in ('trial', 'seed', 'switches', 'gated_samples') else number
+    return int(number) if key in ('trial', 'seed', 'switches', 'gated_samples',
+                                  'manoeuvres_counted') else number
 
 
 def _median(values: FloatArray) -> float:

@@ -24,11 +24,18 @@ Every trial draws every value, varied or not, in one fixed order from
 ``numpy.random.default_rng([seed, trial])``, so a trial is the same whatever is varied, however
 many jobs run it and on which machine. What is not varied comes from ``CONFIG``; the desired
 distances are always the exact ones of the trial's target (``formation_scenario``), so a file's
-rounded distances do not add a miss-alignment. The formation's motion is the base's
-(``formation_velocity`` and its path: ``path_segments``, ``path_repeat``,
-``formation_rotates``); :class:`BaseScenario` fits the true formation at t = 0. The duration is
-fixed (:data:`DEFAULT_DURATION`): a 30 m start at 2 m/s takes 15 s, the rest is settling and the
-steady half.
+rounded distances do not add a miss-alignment. The formation's motion is the trial's
+manoeuvre (:mod:`formation_keeper.sweep.manoeuvres`), drawn after everything above from a
+generator of its own: by default ``straight``, the base's (``formation_velocity`` and its path:
+``path_segments``, ``path_repeat``, ``formation_rotates``), so that a sweep without
+``--manoeuvres`` is the sweep as before; :class:`BaseScenario` fits the true formation at
+t = 0. The duration is fixed (:data:`DEFAULT_DURATION`): a 30 m start at 2 m/s takes 15 s, the
+rest is settling and the steady half.
+
+Besides the metrics of ``simulate``, each row has the run's response to the manoeuvres
+(:func:`formation_keeper.core.metrics.manoeuvre_response` on the onsets of the trial's path):
+the largest range-error norm after an onset once the run has first reached the threshold, and
+the slowest return under 10 cm.
 """
 
 from __future__ import annotations
@@ -48,10 +55,16 @@ from formation_keeper.core.config import ScenarioConfig, ScenarioFile, Superviso
 from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.geometry import g_matrix, least_squares_target, rotation
-from formation_keeper.core.metrics import DEFAULT_THRESHOLD
+from formation_keeper.core.metrics import DEFAULT_THRESHOLD, manoeuvre_response
+from formation_keeper.core.path import formation_motion
 from formation_keeper.core.scenario import formation_scenario
 from formation_keeper.core.simulate import simulate
 from formation_keeper.sweep.columns import METRIC_COLUMNS
+from formation_keeper.sweep.manoeuvres import (
+    DEFAULT_MANOEUVRES,
+    draw_manoeuvre,
+    Manoeuvre,
+)
 from formation_keeper.sweep.targets import SETTLED_FRACTION, SUCCESS_RMS_BOUND
 
 FloatArray = NDArray[np.float64]
@@ -131,6 +144,7 @@ class Trial:
     duration: float
     threshold: float
     rms_bound: float
+    manoeuvre: Manoeuvre
 
     def configs(self) -> tuple[ScenarioConfig, SupervisorConfig]:
         """The (truth, supervisor) pair of this trial."""
@@ -142,9 +156,9 @@ class Trial:
             'noise_bound': scn.noise_bound, 'outlier_rate': scn.outlier_rate,
             'outlier_min': scn.outlier_min, 'outlier_max': scn.outlier_max,
             'dropout_rate': scn.dropout_rate, 'range_bias': list(scn.range_bias),
-            # The base's path: it starts at the heading of formation_velocity (passed below).
-            'path_segments': [v for segment in scn.path_segments for v in segment],
-            'path_repeat': scn.path_repeat, 'formation_rotates': scn.formation_rotates}
+            # The manoeuvre's path: it starts at the heading of formation_velocity (below).
+            'path_segments': [v for segment in self.manoeuvre.segments for v in segment],
+            'path_repeat': self.manoeuvre.repeat, 'formation_rotates': self.manoeuvre.rotates}
         skip = {'neighbor_names', 'desired_distances', 'nominal_neighbor_positions',
                 'target_side'}
         supervisor_overrides: dict[str, Any] = {}
@@ -175,7 +189,8 @@ class Trial:
                 'shape': ' '.join(f'{v:.4f}' for v in shape.ravel()),
                 'target': ' '.join(f'{v:.4f}' for v in self.target),
                 'desired_distances': ' '.join(f'{v:.4f}' for v in desired),
-                'g_condition': float(s[-1] / s[0]), 'duration_s_set': self.duration}
+                'g_condition': float(s[-1] / s[0]), 'duration_s_set': self.duration,
+                **self.manoeuvre.columns()}
 
 
 def random_triangle(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
@@ -214,8 +229,14 @@ def random_triangle(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
 def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
                 controllers: Sequence[str], duration: float = DEFAULT_DURATION,
                 threshold: float = DEFAULT_THRESHOLD,
-                rms_bound: float = SUCCESS_RMS_BOUND) -> list[Trial]:
-    """Draw ``trials`` scenarios around ``base`` (see the module docstring for the ranges)."""
+                rms_bound: float = SUCCESS_RMS_BOUND,
+                manoeuvres: Sequence[str] = DEFAULT_MANOEUVRES) -> list[Trial]:
+    """
+    Draw ``trials`` scenarios around ``base`` (see the module docstring for the ranges).
+
+    ``manoeuvres``: the classes a trial's manoeuvre is drawn from
+    (:data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES`, expanded).
+    """
     out = []
     varied = set(vary)
     for i in range(trials):
@@ -228,6 +249,10 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
         orientation = rng.uniform(-math.pi, math.pi)
         rate = rng.uniform(RATE_MIN, RATE_MAX)
         noise_seed = int(rng.integers(1, 2**31 - 1))
+        # Last, and from a generator of its own: the draws above do not depend on it.
+        manoeuvre = draw_manoeuvre(tuple(manoeuvres),
+                                   np.random.default_rng(rng.integers(2**63)), duration,
+                                   base.scenario)
         shape: tuple[tuple[float, float], ...] = base.shape
         target = base.target
         if 'formation' in varied:
@@ -245,7 +270,7 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
             rate=rate if 'rate' in varied else base.supervisor.control_rate,
             orientation=orientation, shape=shape, target=target, base=base,
             controllers=tuple(controllers), duration=duration, threshold=threshold,
-            rms_bound=rms_bound))
+            rms_bound=rms_bound, manoeuvre=manoeuvre))
     return out
 
 
@@ -261,6 +286,7 @@ def run_trial(trial: Trial) -> list[dict[str, Any]]:
     except FormationKeeperError as exc:
         return [{**params, 'controller': name, 'success': False, 'error': str(exc)}
                 for name in trial.controllers]
+    onsets = formation_motion(scn).onsets(trial.duration)
     for name in trial.controllers:
         row: dict[str, Any] = {**params, 'controller': name}
         started = time.perf_counter()
@@ -275,6 +301,7 @@ def run_trial(trial: Trial) -> list[dict[str, Any]]:
         row.update({k: m[k] for k in METRIC_COLUMNS})
         below = np.nonzero(result.range_error <= trial.threshold)[0]
         row['first_reach_time_s'] = float(result.t[below[0]]) if below.size else None
+        row.update(manoeuvre_response(result.t, result.range_error, onsets, trial.threshold))
         rms = m['steady_rms_range_error_m']
         conv = m['convergence_time_s']
         settled = conv is not None and conv <= (1.0 - SETTLED_FRACTION) * trial.duration
