@@ -74,11 +74,18 @@ def test_windows_end_at_the_next_onset_and_recovery_may_run_past_it() -> None:
     assert out['manoeuvres_counted'] == 2
 
 
-def test_never_back_is_inf_and_no_onset_is_none() -> None:
+def test_never_back_is_inf_unless_the_end_cuts_it_and_no_onset_is_none() -> None:
     t, err = _series()
     cut = t <= 23.0
-    out = manoeuvre_response(t[cut], err[cut], np.array([20.0]))
-    assert math.isinf(out['recovery_time_s'])
+    # Still above 10 cm when the run ends: an earlier onset never came back (inf), the last
+    # one's return was cut short by the end (censored: left out).
+    out = manoeuvre_response(t[cut], err[cut], np.array([20.0, 22.5]))
+    assert math.isinf(out['recovery_time_s']) and out['manoeuvres_counted'] == 2
+    censored = manoeuvre_response(t[cut], err[cut], np.array([20.0]))
+    assert censored['recovery_time_s'] is None
+    assert censored['peak_after_manoeuvre_m'] == pytest.approx(err[cut][t[cut] >= 20.0].max())
+    early = manoeuvre_response(t[cut], err[cut], np.array([15.0, 20.0]))
+    assert early['recovery_time_s'] == 0.0     # 15 s's window stays inside 10 cm
     assert manoeuvre_response(t, err, np.array([])) == {
         'manoeuvres_counted': 0, 'peak_after_manoeuvre_m': None, 'recovery_time_s': None}
     never = manoeuvre_response(t, err + 1.0, np.array([20.0]))

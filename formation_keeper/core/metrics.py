@@ -71,9 +71,12 @@ def manoeuvre_response(t: FloatArray, err: FloatArray, onsets: FloatArray,
     * ``recovery_time_s``: the longest, over the counted onsets, of the time from an onset back
       under ``radius``: 0 if ``err`` stays within ``radius`` through its window, else from the
       onset to the first sample at or under ``radius`` after the first one above it in the
-      window (which may lie beyond the window); ``inf`` if the run ends before that.
+      window (which may lie beyond the window); ``inf`` if the run ends before that -- except
+      after the last onset, whose return the end of the run may cut short: it is then left
+      out (censored).
 
-    Both figures are None when no onset counts (never reached, or no manoeuvre after).
+    Both figures are None when no onset counts (never reached, or no manoeuvre after); the
+    recovery also when the only counted onset is censored.
     """
     t = np.asarray(t, dtype=float)
     err = np.asarray(err, dtype=float)
@@ -89,18 +92,23 @@ def manoeuvre_response(t: FloatArray, err: FloatArray, onsets: FloatArray,
     starts = np.searchsorted(t, counted, side='left')
     ends = np.append(starts[1:], t.size)
     peak = 0.0
-    recovery = 0.0
-    for onset, start, end in zip(counted, starts, ends):
+    recovery: float | None = None
+    last = counted.size - 1
+    for k, (onset, start, end) in enumerate(zip(counted, starts, ends)):
         window = err[start:end]
         if window.size == 0:
             continue
         peak = max(peak, float(window.max()))
         out = np.nonzero(window > radius)[0]
         if out.size == 0:
-            continue
-        first_out = start + int(out[0])
-        back = np.nonzero(err[first_out:] <= radius)[0]
-        recovery = max(recovery, math.inf if back.size == 0
-                       else float(t[first_out + int(back[0])]) - float(onset))
+            back_after = 0.0
+        else:
+            first_out = start + int(out[0])
+            back = np.nonzero(err[first_out:] <= radius)[0]
+            if back.size == 0 and k == last:
+                continue                       # censored by the end of the run
+            back_after = (math.inf if back.size == 0
+                          else float(t[first_out + int(back[0])]) - float(onset))
+        recovery = back_after if recovery is None else max(recovery, back_after)
     return {'manoeuvres_counted': int(counted.size), 'peak_after_manoeuvre_m': peak,
             'recovery_time_s': recovery}

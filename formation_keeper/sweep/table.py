@@ -71,7 +71,8 @@ class SweepTable:
 
         The response to the manoeuvres, over the runs that have one (an onset after their first
         reach of the threshold): the median and the largest ``peak_after_manoeuvre_m``, the
-        median and the largest ``recovery_time_s`` (inf: not back under 10 cm by the end).
+        median and the largest ``recovery_time_s`` (inf: not back under 10 cm by the end), over
+        the runs that have them.
         """
         out = []
         for m in self.manoeuvres():
@@ -228,8 +229,9 @@ class SweepTable:
                  'Manoeuvres drawn from: ' + ', '.join(self.meta.get('manoeuvres', ()))
                  + '. Peak after manoeuvre: the largest range-error norm after an onset once '
                  'the run has first reached the threshold; recovery: the time from an onset '
-                 'back under 10 cm (worst onset of the run); median and worst over the runs '
-                 'with such an onset (runs: how many), inf = not back by the end.', '',
+                 'back under 10 cm (worst onset of the run; the last onset left out if the '
+                 'end of the run cuts its return short); median and worst over the runs with '
+                 'such an onset (runs: how many), inf = not back by the end.', '',
                  '| manoeuvre | controller | trials | success | converged | '
                  'median conv., all (s) | median first reach (s) | median steady RMS (m) | '
                  'runs | median peak after manoeuvre (m) | worst peak (m) | '
