@@ -116,3 +116,21 @@ def test_baselines_are_deterministic(default: ScenarioFile, runner) -> None:  # 
     np.testing.assert_array_equal(a.agent0, b.agent0)
     np.testing.assert_array_equal(a.velocity, b.velocity)
     assert a.metrics == b.metrics
+
+
+@pytest.mark.parametrize('manoeuvre', ['straight', 'arc', 'steps', 'stop_go', 'rotating'])
+def test_oracle_is_exact_on_every_manoeuvre_class(manoeuvre: str) -> None:
+    """The sweep's classes (one trial each, all dimensions varied): zero error once converged."""
+    from formation_keeper.core.metrics import manoeuvre_response
+    from formation_keeper.core.path import formation_motion
+    from formation_keeper.sweep.trials import BaseScenario, make_trials, VARY_KEYS
+    (trial,) = make_trials(BaseScenario.from_file(CONFIG), 1, VARY_KEYS, seed=4,
+                           controllers=['oracle'], duration=60.0, manoeuvres=(manoeuvre,))
+    scn, sup = trial.configs()
+    run = simulate(scn, sup, 60.0,
+                   controller_factory=lambda truth: OracleController(truth, sup))
+    assert run.metrics['converged']
+    assert run.range_error[run.t > 40.0].max() < 1e-9     # measured 1e-13
+    response = manoeuvre_response(run.t, run.range_error, formation_motion(scn).onsets(60.0))
+    if manoeuvre in ('steps', 'stop_go'):
+        assert response['manoeuvres_counted'] >= 4 and response['recovery_time_s'] == 0.0

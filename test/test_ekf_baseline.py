@@ -1,4 +1,6 @@
-"""The EKF-bank baseline: convergence, the unknown heading, what it knows, bad input."""
+"""
+The EKF-bank baseline: convergence, the unknown heading, manoeuvres, what it knows, bad input.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +14,7 @@ from numpy.typing import NDArray
 import pytest
 
 from formation_keeper import baselines
-from formation_keeper.baselines.ekf import EkfController, EkfTuning
+from formation_keeper.baselines.ekf import CONSTANT_VELOCITY_TUNING, EkfController, EkfTuning
 from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.scenario import formation_scenario
 from formation_keeper.core.simulate import SimResult, simulate
@@ -57,12 +59,17 @@ def test_noise_free_default_converges_exactly(default: ScenarioFile) -> None:
 
 @pytest.mark.parametrize('seed', [1, 2])
 def test_default_with_5cm_noise_converges_and_settles(default: ScenarioFile, seed: int) -> None:
-    """The file's 5 cm noise: measured 6.0-6.2 s, a steady RMS of 0.3-0.4 cm, at most 0.9 cm."""
+    """
+    The file's 5 cm noise: measured 5.8-7.3 s, a steady RMS of 0.93-1.04 cm.
+
+    (The manoeuvre model's process noise lets more range noise through than the constant
+    velocity model did: 0.3-0.4 cm.)
+    """
     run, _ = _run(default, 120.0, seed=seed)
     m = run.metrics
     assert default.scenario.noise_std == pytest.approx(0.05)
     assert m['converged'] and m['convergence_time_s'] < 10.0
-    assert m['steady_rms_range_error_m'] < 0.01
+    assert m['steady_rms_range_error_m'] < 0.015
     assert run.range_error[run.t > 30.0].max() < 0.05
 
 
@@ -73,7 +80,9 @@ HEADINGS = [round(-math.pi + 0.1 + k * math.pi / 6, 3) for k in range(12)]
 @pytest.mark.parametrize('heading', HEADINGS)
 def test_every_heading_on_the_circle_converges(default: ScenarioFile, heading: float) -> None:
     """
-    The bank finds theta = heading - 0.5 rad wherever it is: measured 5.7-6.2 s, < 8 mrad.
+    The bank finds theta = heading - 0.5 rad wherever it is: measured 5.7-6.2 s, 20-34 mrad off
+    after 40 s (the heading's random walk in the manoeuvre model: the constant-velocity model
+    was within 8 mrad).
 
     One filter whose heading variance covers the circle (sigma = pi) converges as fast from
     most headings but took 8.5-35 s from those 1.2-2.5 rad off its start (2.19 rad here).
@@ -82,7 +91,7 @@ def test_every_heading_on_the_circle_converges(default: ScenarioFile, heading: f
     m = run.metrics
     assert m['converged'] and m['convergence_time_s'] < 10.0, m
     theta = ctrl.estimate()[2]
-    assert abs(math.remainder(theta - (heading - DEFAULT_ORIENTATION), 2 * math.pi)) < 0.015
+    assert abs(math.remainder(theta - (heading - DEFAULT_ORIENTATION), 2 * math.pi)) < 0.05
     speed = np.hypot(run.velocity[:, 0], run.velocity[:, 1])
     assert speed.max() <= default.supervisor.max_speed + 1e-9
 
@@ -138,7 +147,7 @@ def test_it_waits_for_every_link_and_rejects_bad_samples(default: ScenarioFile) 
 
 
 def test_bad_samples_in_a_run_do_not_break_it(default: ScenarioFile) -> None:
-    """A quarter of the samples NaN (dropouts), +inf or negative: measured 6.2 s, 0.39 cm RMS."""
+    """A quarter of the samples NaN (dropouts), +inf or negative: measured 6.2 s, 1.03 cm RMS."""
 
     def corrupt(times: NDArray[np.float64], links: NDArray[np.int64],
                 offsets: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -154,27 +163,82 @@ def test_bad_samples_in_a_run_do_not_break_it(default: ScenarioFile) -> None:
                    range_hook=corrupt)
     m = run.metrics
     assert m['converged'] and m['convergence_time_s'] < 10.0
-    assert m['steady_rms_range_error_m'] < 0.01
+    assert m['steady_rms_range_error_m'] < 0.015
     assert np.all(np.isfinite(run.velocity))
 
 
-def test_a_manoeuvre_restarts_the_bank_and_it_recovers(default: ScenarioFile) -> None:
-    """The formation turns at 30 s (beyond the paper): gated, restarted, inside 5 cm by 34 s."""
-    ctrl = EkfController(default.supervisor)
-    run = simulate(default.scenario, default.supervisor, 60.0, controller=ctrl,
-                   velocity_changes=[(30.0, -0.2, 0.3)])
-    before = run.range_error[(run.t > 20.0) & (run.t < 30.0)]
-    assert before.max() < 0.05
-    assert ctrl.resets >= 1
-    assert run.metrics['converged'] and run.metrics['convergence_time_s'] < 40.0
+def test_a_manoeuvre_is_detected_and_followed(default: ScenarioFile) -> None:
+    """
+    The formation's velocity changes at 30 s (beyond the paper): detected, followed, no restart.
+
+    Measured: a peak of 0.28 m, inside 5 cm again by 31.1 s. The constant-velocity model
+    (gated, restarted) peaked at 1.18 m and was inside again by 34.0 s.
+    """
+    for tuning, peak, back, restarts in ((EkfTuning(), 0.4, 32.0, 0),
+                                         (CONSTANT_VELOCITY_TUNING, 2.0, 36.0, None)):
+        ctrl = EkfController(default.supervisor, tuning)
+        run = simulate(default.scenario, default.supervisor, 60.0, controller=ctrl,
+                       velocity_changes=[(30.0, -0.2, 0.3)])
+        before = run.range_error[(run.t > 20.0) & (run.t < 30.0)]
+        assert before.max() < 0.05
+        after = run.t > 30.0
+        assert run.range_error[after].max() < peak
+        assert run.t[after & (run.range_error > 0.05)].max() < back
+        assert run.metrics['converged']
+        if restarts is None:
+            assert ctrl.resets >= 1 and not ctrl.adaptive
+        else:
+            assert ctrl.resets == restarts and ctrl.manoeuvre_until > 30.0
+    assert run.range_error[after].max() > 0.8     # the constant-velocity model's peak
+
+
+#: Paths of the default triangle (from its formation_velocity's heading), and, per path, the
+#: figure compared: the steady RMS after 45 s for the turns, the peak after a manoeuvre (once
+#: converged) for stop and go.
+MANOEUVRES = {
+    'arc': ({'path_segments': ((90.0, 0.4, 0.02),)}, 'rms'),                  # R = 20 m
+    'rotating': ({'path_segments': ((90.0, 0.3, 0.015),), 'formation_rotates': True}, 'rms'),
+    'stop_go': ({'path_segments': ((10.0, 0.5, 0.0), (3.0, 0.0, 0.0)), 'path_repeat': True},
+                'peak'),
+}
+
+
+@pytest.mark.parametrize('name, bound_new, bound_old', [
+    ('arc', 0.03, 0.2), ('rotating', 0.04, 0.3), ('stop_go', 0.45, 0.7)])
+def test_the_manoeuvre_model_tracks_what_constant_velocity_could_not(
+        default: ScenarioFile, name: str, bound_new: float, bound_old: float) -> None:
+    """
+    Seed 1, 90 s. Measured (manoeuvre model vs constant velocity): an arc of 20 m at 0.4 m/s,
+    steady RMS 1.2 cm vs 51 cm; a rotating convoy on 20 m at 0.3 m/s, 1.7 cm vs 78 cm; stops
+    of 3 s every 10 s at 0.5 m/s, peaks after a stop or a go of 0.30 m vs 0.97 m.
+    """
+    from formation_keeper.core.metrics import manoeuvre_response
+    from formation_keeper.core.path import formation_motion
+    overrides, figure = MANOEUVRES[name]
+    scn = dataclasses.replace(default.scenario, **overrides)
+    measured = {}
+    for label, tuning in (('new', EkfTuning()), ('old', CONSTANT_VELOCITY_TUNING)):
+        run = simulate(scn, default.supervisor, 90.0, seed=1,
+                       controller=EkfController(default.supervisor, tuning))
+        if figure == 'rms':
+            late = run.range_error[run.t > 45.0]
+            measured[label] = float(np.sqrt(np.mean(late ** 2)))
+        else:
+            response = manoeuvre_response(run.t, run.range_error,
+                                          formation_motion(scn).onsets(90.0))
+            assert response['manoeuvres_counted'] >= 10
+            measured[label] = response['peak_after_manoeuvre_m']
+    assert measured['new'] < bound_new < bound_old < measured['old'], measured
 
 
 def test_two_neighbours_resolve_the_mirror() -> None:
     """
     Two neighbours: both trilateration mirrors are in the bank; the right one wins.
 
-    Measured 3.5-8.2 s. Heading -2 rad with the target on the right needs the bound on ``|w|``:
-    without it the bank locked onto a formation "fleeing" at 3.9 m/s.
+    Measured 3.7-4.4 s, but 32.6 s for heading -2 rad with the target on the right: the
+    manoeuvre model's freedom keeps the wrong mirror plausible longer (the constant-velocity
+    model: 3.5-8.2 s, restarting its bank once in that case). That case also needs the bound on
+    ``|w|``: without it the bank locked onto a formation "fleeing" at 3.9 m/s.
     """
     shape = np.array([[0.0, 0.0], [4.0, 0.0]])
     for heading in (0.3, -2.0):
@@ -186,8 +250,11 @@ def test_two_neighbours_resolve_the_mirror() -> None:
                                           scenario_overrides={'noise_std': 0.02})
             run = simulate(scn, sup, 40.0, controller=EkfController(sup))
             m = run.metrics
-            assert m['converged'] and m['convergence_time_s'] < 15.0, (heading, side, m)
-            assert m['steady_rms_range_error_m'] < 0.01
+            slow = heading == -2.0 and side == -1
+            assert m['converged'] and m['convergence_time_s'] < (36.0 if slow else 15.0), (
+                heading, side, m)
+            if not slow:
+                assert m['steady_rms_range_error_m'] < 0.01
 
 
 def test_heading_grid_follows_the_prior(default: ScenarioFile) -> None:

@@ -4,25 +4,72 @@ A bank of extended Kalman filters with certainty-equivalence control: the model-
 Knows what the supervisor knows and nothing of the truth: the ranges, the desired distances
 ``d_i``, the nominal shape ``s_i`` (formation frame), the heading prior (``nominal_heading``,
 ``heading_uncertainty``), ``target_side``, ``max_speed``, the range validity limits -- and its
-own commands. It is built from the :class:`SupervisorConfig` alone.
+own commands. It is built from the :class:`SupervisorConfig` alone. Of the formation's motion it
+knows only the model below: a velocity that may turn, change or stop (never the path itself).
 
-**Model** (formation frame; exact for the paper's constant formation velocity). The state of
-one filter is ``x = [q, theta, w]``: agent 0's position ``q`` relative to the formation's
-reference, the heading ``theta`` of agent 0's command frame relative to the formation frame and
-the formation velocity ``w``:
+**Model** (formation frame). The state of one filter is ``x = [q, theta, w, omega]``: agent 0's
+position ``q`` relative to the formation's reference, the heading ``theta`` of agent 0's command
+frame relative to the formation frame, the formation velocity ``w`` and its turn rate
+``omega``:
 
 .. math::
 
-    \dot q = R(\theta) u_0 - w, \qquad \dot\theta = 0, \qquad \dot w = 0, \qquad
-    y_i = \lVert s_i - q \rVert + \nu_i,
+    \dot q = R(\theta) u_0 - w, \qquad \dot\theta = 0, \qquad \dot w = \omega J w, \qquad
+    \dot\omega = 0, \qquad y_i = \lVert s_i - q \rVert + \nu_i,
 
-with small white process noise (:attr:`EkfTuning.position_noise`, ``heading_noise``,
-``velocity_noise``). The command ``u_0`` is held between control ticks, as the simulator and a
-real base do, so the prediction over a gap ``dt`` is exact in ``q`` for a given ``theta``:
-``q += dt (R(theta) u_0 - w)``; only the covariance is linearised (``F = I + dt dF``). Every
-range sample is used when it arrives: predict to its time with the held command, then one
-scalar update with ``h = (q - s_i)^T / ||q - s_i||`` (``P -= P h^T h P / S``, symmetrised at
-every tick).
+with white process noise on each (:attr:`EkfTuning.position_noise`, ``heading_noise``,
+``velocity_noise``, ``turn_rate_noise``; ``J`` the quarter turn). With ``omega = 0`` and no
+process noise it is the paper's constant formation velocity (eq. 1), which the first version
+modelled alone (:data:`CONSTANT_VELOCITY_TUNING`); the rest is the *manoeuvre model* below. The
+command ``u_0`` is held between control ticks, as the simulator and a real base do; over a gap
+``dt`` the prediction is ``q += dt (R(theta) u_0 - w)`` (exact for a given ``theta`` and a
+constant ``w``), then ``w`` turns by ``omega dt``; only the covariance is linearised (``F = I +
+dt dF``, the rotation and ``d(w)/d(omega) = dt J w`` in the velocity rows). Every range sample
+is used when it arrives: predict to its time with the held command, then one scalar update
+with ``h = (q - s_i)^T / ||q - s_i||`` (``P -= P h^T h P / S``, symmetrised at every tick).
+
+**The manoeuvre model** (beyond the paper: formations that turn, stop and go, as the sweep's
+``--manoeuvres`` draws them). Three parts, each for what the others cannot follow:
+
+* *a constant turn of the velocity* (``omega``, initial sigma :attr:`EkfTuning.turn_rate_sigma`
+  0.05 rad/s, noise ``turn_rate_noise`` 1e-5 rad^2/s^3, ``|omega| <= max_turn_rate``): an arc
+  of a translating formation is then exact;
+* *process noise on the heading and the velocity* (``heading_noise`` 1e-3 rad^2/s,
+  ``velocity_noise`` 1e-4 m^2/s^3): a rotating formation turns ``theta`` (agent 0's frame
+  against the turning formation's) and a heading step or a stop changes ``w`` at once, which no
+  smooth model follows;
+* *manoeuvre detection*: the normalised innovation squared ``nu^2 / S`` of the filter in
+  control (each capped at 25, the gate's 5 sigma), averaged over
+  :attr:`EkfTuning.manoeuvre_samples` (30) samples, above :attr:`EkfTuning.manoeuvre_nis` (6)
+  times its running median (multiplicative steps of ``dt / manoeuvre_calm_time``, 2 s; at
+  least :attr:`EkfTuning.manoeuvre_floor`, 0.02) raises the velocity noise of every filter to
+  :attr:`EkfTuning.manoeuvre_velocity_noise` (0.1 m^2/s^3) until ``manoeuvre_hold`` (1 s)
+  after the last such sample: the velocity estimate then follows a step within a few tenths of
+  a second.
+
+Chosen by measurement on the sweep's trials (``make_trials(..., manoeuvres=(class,))``, seed 0,
+all five dimensions varied, six trials per class and 20 straight ones, 120 s; median steady RMS
+range error in cm, success in per cent; for steps and stop-and-go the median peak after a
+manoeuvre, cm):
+
+==================================  ========  ========  =========  ==========  ==========
+model                               straight  arc       rotating   steps       stop_go
+==================================  ========  ========  =========  ==========  ==========
+constant velocity (the first)       0.36 100  79.1 0    58.2 0     42.8 (70)   41.8 (93)
+velocity noise 1e-4, heading 1e-3   1.01 100  1.83 67   1.20 67    8.2 (20)    19.8 (39)
+velocity noise 1e-2                 1.55 67   1.53 67   5.77 0     3.1 (10)    6.2 (20)
+constant turn alone                 0.71 100  0.71 100  1.85 67    46.2 (123)  49.9 (132)
+constant turn + noise + detection   1.03 100  1.03 100  1.23 67    7.0 (21)    8.9 (27)
+==================================  ========  ========  =========  ==========  ==========
+
+(The straight column of the first and last rows is over 20 trials, the rest over 6.) A
+velocity noise high enough for the steps lets the range noise through on the straight runs;
+the turn rate alone is exact on arcs but turns a heading step into a spurious turn that lasts
+(peaks over 1 m); detection with a threshold of 3-4 times the median raised false alarms on
+the noisiest straight runs (90 % success), with 8 it missed more stops (11.7 cm). The last row
+is :data:`DEFAULT_TUNING`: on the straight runs it costs 0.7 cm of steady RMS against the
+constant-velocity model (1.03 against 0.36 cm; success and convergence unchanged); on the
+manoeuvres its steady RMS is 4.7-77 times lower, its peaks after a manoeuvre 3.3 times.
 
 **Measurement noise**: a fixed ``sigma`` = 0.1 m (:attr:`EkfTuning.range_sigma`, the top of the
 0-10 cm the sweep draws). With the model exact and the process noise small the filter is nearly
@@ -84,16 +131,22 @@ by the estimation; with the command held the discrete loop contracts by ``1 - k 
 RMS on the sweep and a median convergence time of 10.9 s instead of 9.2 s.
 
 **Measured** (:data:`DEFAULT_TUNING`). ``config/default.yaml`` (5 cm noise, 50 Hz, 8 m start),
-seeds 1-3 and six headings: converged after 5.8-6.2 s with a steady RMS of 0.29-0.40 cm (the
-supervisor: 12.1-31.0 s, 0.39-0.77 cm); noise-free 6.1 s. The 100-trial sweep of ``sweep/``
-(all five dimensions varied, seed 0): 100 % success, median convergence 9.2 s (p95 18.1 s;
-the oracle 8.7 s, median per-trial ratio 1.04), median steady RMS 0.30 cm (p95 0.72 cm); the
-supervisor on the same trials 99 %, 18.9 s, 0.49 cm. Beyond the sweep: 5 % NLOS outliers of
-0.5-3 m: 6.3 s, 0.85 cm; 20 %: 23.5 s, 3.7 cm (the supervisor does not converge); ``n = 2``
-(2 cm noise): 3.5-8.2 s, 0.13 cm; a formation manoeuvre at 40 s: inside 5 cm again 3.8 s later.
-Cost: a few batched 5x5 numpy operations per sample over the live filters (about 40 us), 1.3-1.8
-s of wall time per 120 s run at 50 Hz and 2.9-3.4 s at 100 Hz on the loaded 2-core development
-machine (the supervisor: 0.3-0.5 s and 0.7 s). Deterministic (no random numbers).
+seeds 1-3 and six headings: converged after 5.8-7.3 s with a steady RMS of 0.93-1.04 cm (the
+constant-velocity model: 5.8-6.2 s, 0.29-0.40 cm; the supervisor: 12.1-31.0 s, 0.39-0.77 cm);
+noise-free 6.1 s, 0.02 mm; a change of the formation's velocity at 30 s (the test's): a peak
+of 0.28 m, back inside 5 cm 1.1 s later without a restart (the constant-velocity model:
+1.18 m, restarted its bank, inside after 4.0 s); ``n = 2`` (2 cm noise, the test's four
+cases): 3.7-4.4 s and 0.40 cm, but 32.6 s in one (heading -2 rad, the target on the right:
+the model's freedom keeps the wrong mirror plausible longer; the constant-velocity model
+restarted its bank there and took 8.2 s). With the constant-velocity model (figures of
+the first version, not re-run): the 100-trial sweep of ``sweep/`` (all five dimensions varied,
+seed 0): 100 % success, median convergence 9.2 s (p95 18.1 s; the oracle 8.7 s, median
+per-trial ratio 1.04), median steady RMS 0.30 cm (p95 0.72 cm), the supervisor on the same
+trials 99 %, 18.9 s, 0.49 cm; 5 % NLOS outliers of 0.5-3 m: 6.3 s, 0.85 cm; 20 %: 23.5 s,
+3.7 cm (the supervisor does not converge); ``n = 2`` (2 cm noise): 3.5-8.2 s, 0.13 cm. Cost:
+a few batched 6x6 numpy operations per sample over the live filters, 1.2-1.9 s of wall time
+per 120 s run at 50 Hz on the loaded 2-core development machine (the supervisor: 0.3-0.5 s).
+Deterministic (no random numbers).
 """
 
 from __future__ import annotations
@@ -110,8 +163,8 @@ from formation_keeper.core.types import Command, Status, Verdict
 
 FloatArray = NDArray[np.float64]
 
-#: Dimension of one filter's state ``[qx, qy, theta, wx, wy]``.
-STATE_DIM = 5
+#: Dimension of one filter's state ``[qx, qy, theta, wx, wy, omega]``.
+STATE_DIM = 6
 
 #: A heading half-width this close to pi, rad, is the full circle (the file's 3.14159 is).
 FULL_CIRCLE_TOLERANCE = 1e-4
@@ -121,6 +174,12 @@ MAD_GAUSS = 0.6745
 
 #: Largest multiplicative step of the running median of the innovations, per sample.
 MAX_MEDIAN_STEP = 0.05
+
+#: Median of a chi-squared variable with one degree of freedom (its mean is 1).
+CHI2_MEDIAN = 0.4549
+
+#: Largest normalised innovation squared the manoeuvre detection counts (a 5-sigma one).
+NIS_CAP = 25.0
 
 
 @dataclass(frozen=True)
@@ -146,6 +205,18 @@ class EkfTuning:
     noise_time : time constant of the online estimate of the range noise, s (0, the default:
         keep ``range_sigma``; see the module docstring).
     min_sigma, max_sigma : bounds of the estimated range-noise standard deviation, m.
+    turn_rate_sigma : initial standard deviation of the turn rate ``omega``, rad/s (with
+        ``turn_rate_noise`` 0: no turn-rate state).
+    turn_rate_noise : process-noise density on ``omega``, rad^2/s^3.
+    max_turn_rate : bound on ``|omega|``, rad/s.
+    manoeuvre_velocity_noise : velocity noise density during a detected manoeuvre, m^2/s^3
+        (0 = no detection).
+    manoeuvre_nis : detection threshold, in running medians of the normalised innovation
+        squared.
+    manoeuvre_samples : samples the detection averages the normalised innovation squared over.
+    manoeuvre_calm_time : time scale of the running median's steps, s.
+    manoeuvre_floor : smallest running median the threshold is taken from.
+    manoeuvre_hold : a manoeuvre lasts this long after the last sample above the threshold, s.
 
     """
 
@@ -155,8 +226,8 @@ class EkfTuning:
     position_sigma: float = 0.5
     velocity_sigma: float = 1.0
     position_noise: float = 1e-6
-    heading_noise: float = 1e-8
-    velocity_noise: float = 1e-8
+    heading_noise: float = 1e-3
+    velocity_noise: float = 1e-4
     prune: float = 30.0
     switch_margin: float = 3.0
     gate: float = 5.0
@@ -165,10 +236,24 @@ class EkfTuning:
     noise_time: float = 0.0
     min_sigma: float = 0.005
     max_sigma: float = 0.5
+    turn_rate_sigma: float = 0.05
+    turn_rate_noise: float = 1e-5
+    max_turn_rate: float = 1.0
+    manoeuvre_velocity_noise: float = 0.1
+    manoeuvre_nis: float = 6.0
+    manoeuvre_samples: float = 30.0
+    manoeuvre_calm_time: float = 2.0
+    manoeuvre_floor: float = 0.02
+    manoeuvre_hold: float = 1.0
 
 
-#: The tuning chosen by measurement (see the module docstring).
+#: The tuning chosen by measurement (see the module docstring): the manoeuvre model.
 DEFAULT_TUNING = EkfTuning()
+
+#: The first version's model: a constant formation velocity, nothing of manoeuvres.
+CONSTANT_VELOCITY_TUNING = EkfTuning(heading_noise=1e-8, velocity_noise=1e-8,
+                                     turn_rate_sigma=0.0, turn_rate_noise=0.0,
+                                     manoeuvre_velocity_noise=0.0)
 
 
 class EkfController:
@@ -201,9 +286,17 @@ class EkfController:
                                                tuning.heading_spacing)
         self.full_circle = config.heading_uncertainty >= math.pi - FULL_CIRCLE_TOLERANCE
         self.heading_sigma = 0.5 * spacing
+        #: Whether the filters have a turn rate (the constant-turn model of the velocity).
+        self.turning = tuning.turn_rate_sigma > 0.0 or tuning.turn_rate_noise > 0.0
+        turn_noise = tuning.turn_rate_noise if self.turning else 0.0
         self._q = np.diag([tuning.position_noise, tuning.position_noise,
                            tuning.heading_noise, tuning.velocity_noise,
-                           tuning.velocity_noise])
+                           tuning.velocity_noise, turn_noise])
+        #: Whether manoeuvres are detected (see the module docstring).
+        self.adaptive = tuning.manoeuvre_velocity_noise > 0.0
+        self._q_manoeuvre = self._q.copy()
+        self._q_manoeuvre[3, 3] = self._q_manoeuvre[4, 4] = max(
+            tuning.manoeuvre_velocity_noise, tuning.velocity_noise)
         self._f = np.zeros((0, STATE_DIM, STATE_DIM))   # F of the prediction, reused
         self.resets = 0
         self._reset()
@@ -222,11 +315,19 @@ class EkfController:
         self._median = MAD_GAUSS * self.tuning.range_sigma  # running median of |innovation|
         self._sample_time = -math.inf
         self._gated = np.zeros(self.n, dtype=int)
+        self.nis = 0.0                      # low-passed NIS of the filter in control
+        self.calm_nis = CHI2_MEDIAN         # running median of the NIS (start: as assumed)
+        self.manoeuvre_until = -math.inf    # manoeuvre mode until then
 
     @property
     def started(self) -> bool:
         """Whether the bank exists (every link has delivered a valid range)."""
         return self.x.shape[0] > 0
+
+    @property
+    def manoeuvring(self) -> bool:
+        """Whether the filters use the manoeuvre's process noise now."""
+        return self.t < self.manoeuvre_until
 
     @property
     def range_noise(self) -> float:
@@ -239,7 +340,7 @@ class EkfController:
         return int(self.x.shape[0])
 
     def estimate(self) -> FloatArray:
-        """State ``[qx, qy, theta, wx, wy]`` of the filter in control (NaN before the start)."""
+        """State ``[qx, qy, theta, wx, wy, omega]`` of the filter in control (NaN before)."""
         if not self.started:
             return np.full(STATE_DIM, math.nan)
         out: FloatArray = self.x[self.best].copy()
@@ -273,7 +374,7 @@ class EkfController:
                 k += 1
         p0 = np.diag([tun.position_sigma ** 2, tun.position_sigma ** 2,
                       self.heading_sigma ** 2, tun.velocity_sigma ** 2,
-                      tun.velocity_sigma ** 2])
+                      tun.velocity_sigma ** 2, tun.turn_rate_sigma ** 2])
         self.x = x
         self.p = np.repeat(p0[None, :, :], m, axis=0)
         self.loglik = np.zeros(m)
@@ -300,8 +401,20 @@ class EkfController:
         f[:, 0, 2] = dt * (-s * ux - c * uy)
         f[:, 1, 2] = dt * (c * ux - s * uy)
         f[:, 0, 3] = f[:, 1, 4] = -dt
+        if self.turning:
+            # w' = omega J w: w turns by omega dt; F's velocity block is that rotation and
+            # its column 5 d(w_new)/d(omega) = dt J w_new.
+            ca, sa = np.cos(dt * x[:, 5]), np.sin(dt * x[:, 5])
+            wx, wy = x[:, 3].copy(), x[:, 4]
+            x[:, 3] = ca * wx - sa * wy
+            x[:, 4] = sa * wx + ca * wy
+            f[:, 3, 3] = f[:, 4, 4] = ca
+            f[:, 3, 4] = -sa
+            f[:, 4, 3] = sa
+            f[:, 3, 5] = -dt * x[:, 4]
+            f[:, 4, 5] = dt * x[:, 3]
         p = f @ p @ f.transpose(0, 2, 1)
-        p += dt * self._q
+        p += dt * (self._q_manoeuvre if self.manoeuvring else self._q)
         self.p = p
         self.t = t
 
@@ -342,9 +455,19 @@ class EkfController:
                 self._median /= 1.0 + step
             var = (self._median / MAD_GAUSS) ** 2 - float(s[b] - self.variance)
             self.variance = min(max(var, tun.min_sigma ** 2), tun.max_sigma ** 2)
-        self._sample_time = self.t
         x += gain * nu[:, None]
         p -= gain[:, :, None] * ph[:, None, :]    # P - P h^T h P / S (symmetrised per tick)
+        if self.adaptive:
+            # Manoeuvre detection: the averaged normalised innovation squared of the filter in
+            # control (each capped at the gate's) above manoeuvre_nis times its running median.
+            nis = min(float(nu_lik[b] * nu_lik[b] / s[b]), NIS_CAP)
+            gap = max(self.t - self._sample_time, 0.0)
+            self.nis += (nis - self.nis) / tun.manoeuvre_samples
+            if self.nis > tun.manoeuvre_nis * max(self.calm_nis, tun.manoeuvre_floor):
+                self.manoeuvre_until = self.t + tun.manoeuvre_hold
+            step = min(MAX_MEDIAN_STEP, gap / tun.manoeuvre_calm_time)
+            self.calm_nis *= (1.0 + step) if nis > self.calm_nis else 1.0 / (1.0 + step)
+        self._sample_time = self.t
         return bool(use[self.best])
 
     def _select(self) -> None:
@@ -353,11 +476,13 @@ class EkfController:
         if self.max_speed > 0.0:
             # A formation faster than agent 0 cannot be followed: no filter may believe in one
             # (without this, n = 2 can lock onto a mirror that flees faster than max_speed).
-            w = self.x[:, 3:]
+            w = self.x[:, 3:5]
             speed = np.hypot(w[:, 0], w[:, 1])
             fast = speed > self.max_speed
             if np.any(fast):
                 w[fast] *= (self.max_speed / speed[fast])[:, None]
+        if self.turning:
+            np.clip(self.x[:, 5], -tun.max_turn_rate, tun.max_turn_rate, out=self.x[:, 5])
         self.p = 0.5 * (self.p + self.p.transpose(0, 2, 1))
         ll = self.loglik
         top = int(np.argmax(ll))
@@ -420,7 +545,7 @@ class EkfController:
         self._select()
         q = self.x[self.best, :2]
         theta = float(self.x[self.best, 2])
-        w = self.x[self.best, 3:]
+        w = self.x[self.best, 3:5]
         world = w + self.tuning.gain * (self.target - q)
         speed = math.hypot(float(world[0]), float(world[1]))
         saturated = False
