@@ -62,7 +62,8 @@ constant turn alone                 0.71 100  0.71 100  1.85 67    46.2 (123)  4
 constant turn + noise + detection   1.03 100  1.03 100  1.23 67    7.0 (21)    8.9 (27)
 ==================================  ========  ========  =========  ==========  ==========
 
-(The straight column of the first and last rows is over 20 trials, the rest over 6.) A
+(The straight column of the first and last rows is over 20 trials, the rest over 6;
+``benchmarks/ekf_manoeuvre_model.py`` re-runs the table.) A
 velocity noise high enough for the steps lets the range noise through on the straight runs;
 the turn rate alone is exact on arcs but turns a heading step into a spurious turn that lasts
 (peaks over 1 m); detection with a threshold of 3-4 times the median raised false alarms on
@@ -146,6 +147,7 @@ trials 99 %, 18.9 s, 0.49 cm; 5 % NLOS outliers of 0.5-3 m: 6.3 s, 0.85 cm; 20 %
 3.7 cm (the supervisor does not converge); ``n = 2`` (2 cm noise): 3.5-8.2 s, 0.13 cm. Cost:
 a few batched 6x6 numpy operations per sample over the live filters, 1.2-1.9 s of wall time
 per 120 s run at 50 Hz on the loaded 2-core development machine (the supervisor: 0.3-0.5 s).
+On the sweep's manoeuvre classes against the other controllers: docs/benchmarks.md, section 4.
 Deterministic (no random numbers).
 """
 
