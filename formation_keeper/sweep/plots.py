@@ -127,7 +127,6 @@ def _class_plot(table: SweepTable, path: Path, plt: Any) -> Path:
                        medianprops={'color': 'k'})
     axes[0].set_ylim(0, 110)
     axes[0].set_ylabel('success rate (%)')
-    axes[0].legend(fontsize=8)
     axes[1].set_ylabel('steady RMS range error, second half (m)')
     axes[1].axhline(table.meta.get('rms_bound', 0.05), color='k', ls='--', lw=1)
     axes[2].set_ylabel('peak range error after a manoeuvre (m)')
@@ -139,7 +138,9 @@ def _class_plot(table: SweepTable, path: Path, plt: Any) -> Path:
         ax.set_xticklabels(classes)
     fig.suptitle(f'{table.meta.get("trials", "?")} trials, by manoeuvre class (values '
                  'floored at 1e-6 m)')
-    fig.tight_layout()
+    handles, labels = axes[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc='lower center', ncol=len(names), fontsize=9)
+    fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
