@@ -53,13 +53,17 @@ def _bag(tmp_path: Path) -> Path | None:
     return tmp_path / 'bag' if HAVE_RECORDER else None
 
 
+# Topics every bag of the stack must hold.
+BAG_TOPICS = ('/cmd_vel', '/truth/range_error', '/range/n1', '/diagnostics')
+
+
 def _check_bag(bag: Path | None) -> None:
     if bag is None:
         return
     metadata = bag / 'metadata.yaml'
     assert metadata.exists(), 'the bag was not closed'
     text = metadata.read_text()
-    for topic in ('/cmd_vel', '/truth/range_error', '/range/n1', '/diagnostics'):
+    for topic in BAG_TOPICS:
         assert topic in text, topic
 
 
@@ -96,14 +100,20 @@ def test_launcher_stops_cleanly_on_sigint(tmp_path: Path) -> None:
         proc = subprocess.Popen(_launcher_argv(120.0, bag), env=_environment(), stdout=out,
                                 stderr=subprocess.STDOUT)
         try:
-            end = time.monotonic() + 30.0
+            # Wait for the run, and for the recorder to have subscribed to every topic the bag
+            # is checked for (it re-scans the graph every second; on a loaded host discovery
+            # can take longer than any fixed window), then a second of messages.
+            wanted = ['[launcher] simulation running', 'control running'] + [
+                f'subscribed to {topic} ' for topic in BAG_TOPICS]
+            end = time.monotonic() + 60.0
             while time.monotonic() < end and proc.poll() is None:
                 text = log.read_text()
-                if '[launcher] simulation running' in text and 'control running' in text:
+                if all(w in text for w in wanted):
                     break
                 time.sleep(0.1)
-            assert proc.poll() is None, log.read_text()[-3000:]
-            time.sleep(2.0)
+            text = log.read_text()
+            assert proc.poll() is None and all(w in text for w in wanted), text[-3000:]
+            time.sleep(1.0)
             proc.send_signal(signal.SIGINT)
             code = proc.wait(timeout=30)
         finally:
