@@ -282,7 +282,8 @@ class StationSchedule:
             return self._switch(0)
         # The slow offset's noise: the fast one's, averaged over filter_time instead of
         # manoeuvre_filter_time (white noise), times the same number of sigmas.
-        fast_ms = self.noise if not math.isnan(self.noise) else 0.0
+        fast_ms = self.noise
+        fast_ms = 0.0 if math.isnan(fast_ms) else fast_ms
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
         if rung > 0 and distance > drift:
@@ -318,9 +319,7 @@ class StationSchedule:
             self._fast_ms = predicted
             self._fast_mean = (fx, fy)
             self._noise_samples = 0
-        learnt = min(self._fast_ms, self.LEARNT_CAP * predicted) if predicted > 0.0 \
-            else self._fast_ms
-        variance = max(predicted, learnt)
+        variance = self.noise
         limit = max(self.manoeuvre_radius ** 2, self.manoeuvre_sigmas ** 2 * variance)
         ox, oy = self._offset
         k = self.manoeuvre_filter_time / max(self.filter_time - self.manoeuvre_filter_time,
