@@ -451,30 +451,8 @@ class SupervisorConfig:
                 v['fine_exit_radius'] <= v['fine_enter_radius']:
             raise ConfigError('fine_exit_radius', f'must exceed fine_enter_radius '
                               f'({v["fine_enter_radius"]} m), or the modes would chatter')
-        if v['track_estimator_margin'] > 0.0 and \
-                v['track_convergence_rate'] >= v['track_estimator_margin']:
-            raise ConfigError('track_convergence_rate', f'lambda_0 of the tracking mode = '
-                              f'{v["track_convergence_rate"]} must be below '
-                              f'track_estimator_margin = {v["track_estimator_margin"]} (or set '
-                              'track_estimator_margin to 0: no tracking mode)')
-        if v['track_estimator_margin'] > 0.0 and v['fine_estimator_margin'] > 0.0 and \
-                v['track_estimator_margin'] <= v['fine_estimator_margin']:
-            raise ConfigError('track_estimator_margin', f'the tracking gains must be faster than '
-                              f'the fine ones (fine_estimator_margin = '
-                              f'{v["fine_estimator_margin"]}), got {v["track_estimator_margin"]}')
-        if v['track_estimator_margin'] > 0.0 and \
-                v['manoeuvre_filter_time'] >= v['fine_filter_time']:
-            raise ConfigError('manoeuvre_filter_time', f'must be below fine_filter_time '
-                              f'({v["fine_filter_time"]} s): the detector compares the two '
-                              'filters')
-        if v['track_estimator_margin'] > 0.0 and \
-                v['manoeuvre_sigmas'] <= 0.0 and v['manoeuvre_radius'] <= 0.0:
-            raise ConfigError('manoeuvre_radius', 'with manoeuvre_sigmas 0 it must be positive, '
-                              'or every tick would count as a manoeuvre')
-        if v['track_estimator_margin'] > 0.0 and \
-                v['track_exit_radius'] <= v['track_enter_radius']:
-            raise ConfigError('track_exit_radius', f'must exceed track_enter_radius '
-                              f'({v["track_enter_radius"]} m), or the modes would chatter')
+        if v['track_estimator_margin'] > 0.0:
+            _check_tracking(v)
         if v['computation_time'] > v['dwell_time']:
             raise ConfigError('computation_time', f'tau_C = {v["computation_time"]} s must not '
                               f'exceed dwell_time tau_D = {v["dwell_time"]} s')
@@ -489,6 +467,29 @@ class SupervisorConfig:
         # touching the singular set) need the geometry, which this leaf module does not know:
         # core.design.parameter_set_for makes them when the parameter set is built.
         return cls(**v)
+
+
+def _check_tracking(v: Mapping[str, Any]) -> None:
+    """The relations of the station schedule's parameters (with tracking gains configured)."""
+    if v['track_convergence_rate'] >= v['track_estimator_margin']:
+        raise ConfigError('track_convergence_rate', f'lambda_0 of the tracking mode = '
+                          f'{v["track_convergence_rate"]} must be below '
+                          f'track_estimator_margin = {v["track_estimator_margin"]} (or set '
+                          'track_estimator_margin to 0: no tracking mode)')
+    if v['fine_estimator_margin'] > 0.0 and \
+            v['track_estimator_margin'] <= v['fine_estimator_margin']:
+        raise ConfigError('track_estimator_margin', f'the tracking gains must be faster than '
+                          f'the fine ones (fine_estimator_margin = '
+                          f'{v["fine_estimator_margin"]}), got {v["track_estimator_margin"]}')
+    if v['manoeuvre_filter_time'] >= v['fine_filter_time']:
+        raise ConfigError('manoeuvre_filter_time', f'must be below fine_filter_time '
+                          f'({v["fine_filter_time"]} s): the detector compares the two filters')
+    if v['manoeuvre_sigmas'] <= 0.0 and v['manoeuvre_radius'] <= 0.0:
+        raise ConfigError('manoeuvre_radius', 'with manoeuvre_sigmas 0 it must be positive, '
+                          'or every tick would count as a manoeuvre')
+    if v['track_exit_radius'] <= v['track_enter_radius']:
+        raise ConfigError('track_exit_radius', f'must exceed track_enter_radius '
+                          f'({v["track_enter_radius"]} m), or the modes would chatter')
 
 
 @dataclass(frozen=True)
