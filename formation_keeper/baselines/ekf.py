@@ -558,6 +558,14 @@ class EkfController:
         self.command = np.array([c * world[0] + s * world[1], -s * world[0] + c * world[1]])
         return Command(t, self.command.copy(), Status.OK, saturated=saturated)
 
+    def applied(self, velocity: FloatArray) -> None:
+        """
+        The tag velocity (command frame) the base gives for the last command: what the
+        prediction integrates from now on, instead of the command (a base that lags, turns or
+        is limited; :class:`~formation_keeper.core.drive.DrivenController`).
+        """
+        self.command = np.asarray(velocity, dtype=float).copy()
+
 
 def _heading_grid(nominal: float, half_width: float, spacing: float
                   ) -> tuple[list[float], float]:

@@ -174,6 +174,34 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('gate_reset_count', INTEGER, 10, '',
           "After this many consecutive rejections the link's tracker restarts at their "
           'median (a real jump is not an outlier).', 2, 10000),
+    _spec('base_type', STRING, 'holonomic', '',
+          'The base agent 0 drives: holonomic (cmd_vel linear.x and linear.y, the paper) or '
+          'unicycle (a differential drive: linear.x and angular.z only, every other field 0; '
+          'docs/algorithm.md Sec. 11).'),
+    _spec('max_angular_speed', DOUBLE, 1.5, 'rad/s',
+          'unicycle: limit of angular.z; a faster command is scaled down with linear.x, so the '
+          "tag's direction of motion is kept.", 1e-3, 100.0),
+    _spec('max_acceleration', DOUBLE, 0.0, 'm/s^2',
+          "Limit of the rate of change of the command (the tag's velocity, and linear.x of a "
+          'unicycle); the estimator is driven by the limited command. 0 = none.', 0.0, 1000.0),
+    _spec('tag_offset', DOUBLE_ARRAY, [0.0, 0.0], 'm',
+          'Where the UWB tag sits in the base frame, [x, y] (x forward): ranges are measured '
+          'from it, and it is the point the supervisor steers.'),
+    _spec('velocity_source', STRING, 'command', '',
+          'What drives the estimator: command (the velocity commanded, as the paper assumes) '
+          'or odom (the velocity the base reports on odom: honest when the base lags, limits '
+          'or is stopped). A stale odom then stops the robot like a stale range.'),
+    _spec('heading_source', STRING, 'odom', '',
+          "unicycle: where agent 0's own heading comes from: odom (the yaw relative to the "
+          'first odom message) or command (the integral of its own angular commands).'),
+    _spec('base_time_constant', DOUBLE, 0.0, 's',
+          "The base's lag (first-order time constant from command to motion), if known: "
+          'the command leads by it, u_0 + T du_0/dt, so that the base moves at u_0 '
+          '(docs/algorithm.md Sec. 11). 0 = none.', 0.0, 10.0),
+    _spec('unicycle_lever', DOUBLE, 0.2, 'm',
+          'unicycle: when the tag is closer to the axle than this (|tag_offset x| < lever), '
+          'the point steered is this far ahead of the axle instead of the tag (heading '
+          'tracking, docs/algorithm.md Sec. 11).', 1e-3, 100.0),
 )
 
 SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
@@ -213,6 +241,21 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('range_bias', DOUBLE_ARRAY, [], 'm', 'Constant bias per link (empty = none).'),
     _spec('seed', INTEGER, 1, '', 'Seed of the noise generator (runs are deterministic).',
           0, 2**31 - 1),
+    _spec('agent0_model', STRING, 'holonomic', '',
+          'The body of agent 0: holonomic (moves at the commanded linear.x, linear.y) or '
+          'unicycle (linear.x along its heading, turning at angular.z).'),
+    _spec('base_time_constant', DOUBLE, 0.0, 's',
+          "First-order lag from agent 0's command to its motion (0 = none).", 0.0, 100.0),
+    _spec('max_acceleration', DOUBLE, 0.0, 'm/s^2',
+          "Limit of agent 0's linear acceleration (0 = none).", 0.0, 1000.0),
+    _spec('tag_offset', DOUBLE_ARRAY, [0.0, 0.0], 'm',
+          'Where the UWB tag sits on agent 0, [x, y] in its base frame: ranges are measured '
+          'from it.'),
+    _spec('odom_yaw_drift', DOUBLE, 0.0, 'rad/s',
+          "Drift rate of the yaw in agent 0's odometry.", -10.0, 10.0),
+    _spec('odom_noise_std', DOUBLE, 0.0, '',
+          "Gaussian noise (standard deviation) on each velocity of agent 0's odometry twist "
+          '(m/s, rad/s) and on its yaw (rad).', 0.0, 100.0),
 )
 
 
@@ -360,6 +403,20 @@ def _read(params: Mapping[str, Any], specs: Sequence[ParameterSpec]) -> dict[str
 SPECS_BY_NAME = {s.name: s for s in SUPERVISOR_PARAMETERS}
 SCENARIO_SPECS_BY_NAME = {s.name: s for s in SCENARIO_PARAMETERS}
 PARAMETER_SET_MODES = ('heading_cover', 'balls', 'unconstrained')
+BASE_TYPES = ('holonomic', 'unicycle')
+VELOCITY_SOURCES = ('command', 'odom')
+HEADING_SOURCES = ('odom', 'command')
+
+
+def _choice(name: str, value: str, choices: Sequence[str]) -> None:
+    if value not in choices:
+        raise ConfigError(name, f'{value!r} is not one of ' + ', '.join(choices))
+
+
+def _pair(name: str, values: tuple[float, ...]) -> tuple[float, float]:
+    if len(values) != 2:
+        raise ConfigError(name, f'expected [x, y] (2 numbers), got {len(values)} values')
+    return (values[0], values[1])
 
 
 @dataclass(frozen=True)
@@ -411,6 +468,14 @@ class SupervisorConfig:
     gate_sigmas: float = 5.0
     gate_rate: float = 2.0
     gate_reset_count: int = 10
+    base_type: str = 'holonomic'
+    max_angular_speed: float = 1.5
+    max_acceleration: float = 0.0
+    tag_offset: tuple[float, float] = (0.0, 0.0)
+    velocity_source: str = 'command'
+    heading_source: str = 'odom'
+    base_time_constant: float = 0.0
+    unicycle_lever: float = 0.2
 
     @property
     def n(self) -> int:
@@ -460,6 +525,10 @@ class SupervisorConfig:
             raise ConfigError('computation_time', 'must be non-negative')
         if v['min_range'] >= v['max_range']:
             raise ConfigError('max_range', f'must exceed min_range ({v["min_range"]} m)')
+        for key, choices in (('base_type', BASE_TYPES), ('velocity_source', VELOCITY_SOURCES),
+                             ('heading_source', HEADING_SOURCES)):
+            _choice(key, v[key], choices)
+        v['tag_offset'] = _pair('tag_offset', v['tag_offset'])
         if v['stale_timeout'] < 1.0 / v['control_rate']:
             raise ConfigError('stale_timeout', f'must be at least one control period '
                               f'({1.0 / v["control_rate"]:.4g} s)')
@@ -513,6 +582,12 @@ class ScenarioConfig:
     dropout_rate: float = 0.0
     range_bias: tuple[float, ...] = ()
     seed: int = 1
+    agent0_model: str = 'holonomic'
+    base_time_constant: float = 0.0
+    max_acceleration: float = 0.0
+    tag_offset: tuple[float, float] = (0.0, 0.0)
+    odom_yaw_drift: float = 0.0
+    odom_noise_std: float = 0.0
 
     @property
     def n(self) -> int:
@@ -532,6 +607,8 @@ class ScenarioConfig:
                 raise ConfigError(key, f'expected [x, y], got {len(v[key])} values')
             v[key] = (v[key][0], v[key][1])
         v['path_segments'] = path_segments(v['path_segments'], v['path_repeat'])
+        _choice('agent0_model', v['agent0_model'], BASE_TYPES)
+        v['tag_offset'] = _pair('tag_offset', v['tag_offset'])
         if v['range_bias'] and len(v['range_bias']) != len(names):
             raise ConfigError('range_bias', f'expected {len(names)} values (one per neighbour) '
                               f'or none, got {len(v["range_bias"])}')
@@ -589,6 +666,8 @@ _SIM_NODE_EXTRA: tuple[ParameterSpec, ...] = (
           0.0, 1e4),
     _spec('range_max', DOUBLE, 200.0, 'm', 'max_range written into each Range message.',
           0.0, 1e5),
+    _spec('odom_rate', DOUBLE, 50.0, 'Hz', "Rate of agent 0's odometry on odom.",
+          0.1, 1000.0),
     _spec('desired_distances', DOUBLE_ARRAY, [], 'm',
           "For truth/range_error only (the launcher passes the supervisor's); empty = not "
           'published.'),

@@ -28,8 +28,10 @@ FloatArray = NDArray[np.float64]
 class CommandLimiter:
     """Speed limit and saturation guard of agent 0's command (see the module docstring)."""
 
-    def __init__(self, max_speed: float, guard_time: float, guard_factor: float) -> None:
+    def __init__(self, max_speed: float, guard_time: float, guard_factor: float,
+                 max_acceleration: float = 0.0) -> None:
         self.max_speed = max_speed
+        self.max_acceleration = max_acceleration
         self.guard_time = guard_time
         self.guard_factor = guard_factor
         self.reset(clear_counters=True)
@@ -42,13 +44,28 @@ class CommandLimiter:
         self._since = math.nan
         self._error_at_start = math.inf
 
-    def limit(self, u_prev: FloatArray, u_new: FloatArray) -> tuple[FloatArray | None, bool]:
+    def limit(self, u_prev: FloatArray, u_new: FloatArray,
+              h: float = 0.0) -> tuple[FloatArray | None, bool]:
         """
         The command to apply instead of ``u_new`` (None: ``u_new`` as it is), and saturation.
 
         Armed, the guard brakes to ``guard_factor * u_prev`` and disarms (not counted as
-        saturated); otherwise a command faster than ``max_speed`` is scaled down to it.
+        saturated); otherwise a command faster than ``max_speed`` is scaled down to it. Then,
+        with ``max_acceleration``, a change from ``u_prev`` larger than ``max_acceleration h``
+        is cut to it (not counted as saturated: a changing command excites the estimator).
         """
+        applied, saturated = self._limit_speed(u_prev, u_new)
+        amax = self.max_acceleration
+        if amax > 0.0 and h > 0.0:
+            target = u_new if applied is None else applied
+            dx, dy = float(target[0] - u_prev[0]), float(target[1] - u_prev[1])
+            change = math.hypot(dx, dy)
+            if change > amax * h:
+                return u_prev + np.array([dx, dy]) * (amax * h / change), saturated
+        return applied, saturated
+
+    def _limit_speed(self, u_prev: FloatArray,
+                     u_new: FloatArray) -> tuple[FloatArray | None, bool]:
         if self.armed:
             self.armed = False
             return u_prev * self.guard_factor, False

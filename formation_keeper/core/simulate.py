@@ -16,7 +16,9 @@ from typing import Any, Callable, Sequence
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_keeper.core.body import Body
 from formation_keeper.core.config import ScenarioConfig, SupervisorConfig
+from formation_keeper.core.drive import Drive, DrivenController
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
 from formation_keeper.core.noise import NoiseModel
 from formation_keeper.core.scenario import Truth
@@ -42,6 +44,7 @@ class SimResult:
     monitor_signal: FloatArray    # (N,)
     metrics: dict[str, Any] = field(default_factory=dict)
     target: FloatArray | None = None   # (N, 2) least-squares target, if requested
+    yaw: FloatArray | None = None      # (N,) base heading (world), with a base model
 
     def columns(self) -> dict[str, FloatArray]:
         """Flat named columns for CSV/NPZ output."""
@@ -51,6 +54,8 @@ class SimResult:
             out[f'x{i + 1}'] = self.neighbors[:, i, 0]
             out[f'y{i + 1}'] = self.neighbors[:, i, 1]
             out[f'range_true_{i + 1}'] = self.ranges_true[:, i]
+        if self.yaw is not None:
+            out['yaw0'] = self.yaw
         out['range_error'] = self.range_error
         out['ux'] = self.velocity[:, 0]
         out['uy'] = self.velocity[:, 1]
@@ -103,6 +108,17 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     truth = Truth(scenario, velocity_changes)
     if controller is None:
         controller = controller_factory(truth) if controller_factory else Supervisor(supervisor)
+    # A base model (a unicycle, lag, an acceleration limit, odometry): agent 0 is a Body, fed
+    # its odometry at every tick, and a baseline drives it through the supervisor's Drive.
+    # Without one the loop below is the paper's point, integrated in closed form.
+    drive = Drive(supervisor)
+    body = None
+    if not (Body.is_ideal(scenario) and drive.ideal):
+        body = Body(scenario)
+        if not isinstance(controller, Supervisor) and not drive.ideal:
+            controller = DrivenController(controller, drive)
+    odom_rng = np.random.default_rng([scenario.seed if seed is None else seed, 105])
+    add_odometry = getattr(controller, 'add_odometry', None)
     times, links = sample_schedule(scenario.n, scenario.range_rate, duration, rng)
     offsets = noise_model(scenario).corrupt(np.zeros(times.shape[0]), links, rng)
     if range_hook is not None:
@@ -139,22 +155,40 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     add_range = controller.add_range
     update = controller.update
     hypot = math.hypot
+    yaws: list[float] = []
+    twist = (0.0, 0.0, 0.0)
     for tick in range(ticks):
         t = tick * dt
-        # World velocity of agent 0 over the hold interval (its command frame is rotated).
-        vx = r00 * c0 + r01 * c1
-        vy = r10 * c0 + r11 * c1
-        # Offer every sample up to t, each measured where the agents were at its time.
-        while j < n_samples and times_l[j] <= t:
-            off = offsets_l[j]
-            if off == off:  # not a dropout (NaN)
-                ts = times_l[j]
-                xi, yi = sample_xy[j]
-                add_range(links_l[j], ts, hypot(xi - x0x - vx * (ts - t_hold),
-                                                yi - x0y - vy * (ts - t_hold)) + off)
-            j += 1
-        x0x += vx * (t - t_hold)
-        x0y += vy * (t - t_hold)
+        if body is None:
+            # World velocity of agent 0 over the hold interval (its command frame is rotated).
+            vx = r00 * c0 + r01 * c1
+            vy = r10 * c0 + r11 * c1
+            # Offer every sample up to t, each measured where the agents were at its time.
+            while j < n_samples and times_l[j] <= t:
+                off = offsets_l[j]
+                if off == off:  # not a dropout (NaN)
+                    ts = times_l[j]
+                    xi, yi = sample_xy[j]
+                    add_range(links_l[j], ts, hypot(xi - x0x - vx * (ts - t_hold),
+                                                    yi - x0y - vy * (ts - t_hold)) + off)
+                j += 1
+            x0x += vx * (t - t_hold)
+            x0y += vy * (t - t_hold)
+        else:
+            # The same, measured from the tag where the body is at each sample's time.
+            while j < n_samples and times_l[j] <= t:
+                off = offsets_l[j]
+                body.advance(times_l[j], twist)
+                if off == off:
+                    px, py = body.tag_position()
+                    xi, yi = sample_xy[j]
+                    add_range(links_l[j], times_l[j], hypot(xi - px, yi - py) + off)
+                j += 1
+            body.advance(t, twist)
+            x0x, x0y = body.tag_position()
+            yaws.append(body.psi)
+            if add_odometry is not None:
+                add_odometry(t, *body.odometry(odom_rng))
         t_hold = t
         if keep_truth:
             truth.x0 = np.array([x0x, x0y])
@@ -162,6 +196,8 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
         cmd = update(t)
         velocity_now = cmd.velocity.tolist()
         c0, c1 = velocity_now
+        if body is not None:
+            twist = cmd.base_twist()
         xs.append(x0x)
         ys.append(x0y)
         cmds.append(velocity_now)
@@ -192,6 +228,8 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     switches = len(switch_times)
     result = SimResult(tgrid, agent0, nbrs, ranges_true, err, velocity, status, switch_times,
                        g_hat, monitor)
+    if body is not None:
+        result.yaw = np.array(yaws)
     result.metrics = run_metrics(tgrid, err, switches, gated, in_set, threshold)
     if track_target:
         from formation_keeper.core.geometry import least_squares_target

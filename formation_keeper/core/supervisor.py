@@ -45,6 +45,7 @@ from formation_keeper.core.discretisation import (
     STEP_PHI_Z1,
     STEP_PHI_Z2,
 )
+from formation_keeper.core.drive import Drive, ZERO_TWIST
 from formation_keeper.core.estimator import MultiEstimator
 from formation_keeper.core.gate import RangeGate
 from formation_keeper.core.geometry import error_dim
@@ -78,6 +79,9 @@ class SupervisorState:
     saturated: bool
     fine_mode: bool = False
     gain_mode: str = 'coarse'
+    odom_age: float = math.nan
+    heading: float = 0.0
+    twist: tuple[float, float, float] = ZERO_TWIST
 
 
 class Supervisor:
@@ -105,7 +109,8 @@ class Supervisor:
         self.logic = DwellTimeSwitching(self.pset, config.dwell_time, config.computation_time,
                                         config.switch_hysteresis)
         self.limiter = CommandLimiter(config.max_speed, config.saturation_guard_time,
-                                      config.saturation_guard_factor)
+                                      config.saturation_guard_factor, config.max_acceleration)
+        self.drive = Drive(config)
         self.time_resets = 0
         self.reset()
 
@@ -116,6 +121,8 @@ class Supervisor:
         self._z1 = np.zeros((m, 2))
         self._z2 = np.zeros((2, 2))
         self._u0 = np.zeros(2)
+        self._moved = np.zeros(2)     # the tag velocity that drove E over the last step
+        self._twist = ZERO_TWIST
         self._e = np.zeros(m)
         # The row systems' states (one row of Z_1 per component of e, then the two rows of
         # [Ĝ^+ Z_1 | Ĝ^+ e] with Z_2 and u_0) and the monitor's phi at 0, h/2 and h.
@@ -126,6 +133,7 @@ class Supervisor:
         self.schedule.reset(clear_counters)
         self.monitor.lambda0 = self.schedule.gains.rate
         self.limiter.reset(clear_counters)
+        self.drive.reset()
         self._t_prev = math.nan
         self._started = False
         self._saturated = False
@@ -226,6 +234,15 @@ class Supervisor:
         """
         return self.intake.offer(link, t, value, stamp)
 
+    def add_odometry(self, t: float, yaw: float, vx: float, vy: float, wz: float) -> Verdict:
+        """
+        Offer agent 0's odometry at ``t``: yaw (rad) and twist in the base frame.
+
+        Used with ``velocity_source: odom`` (the estimator's input) and by a unicycle with
+        ``heading_source: odom`` (its heading); see :class:`~formation_keeper.core.drive.Drive`.
+        """
+        return self.drive.add_odometry(t, yaw, vx, vy, wz)
+
     # ------------------------------------------------------------------------------ step
     def _integrate(self, h: float) -> bool:
         """Advance E, C, the integrator and M by ``h`` with ``e`` held; return saturation."""
@@ -246,14 +263,24 @@ class Supervisor:
         phis[m:] = y[m:, STEP_PHI_Z2]
         u_new = y[m:, ROW_U0]
         z2_new = y[m:, ROW_Z2]
-        applied, saturated = self.limiter.limit(u0, u_new)
-        if applied is not None:
-            # Redo Z_2 with the rate the robot actually gets (docs/algorithm.md Sec. 9.5).
-            # One product gives z_2(h) and its phi at h/2 and h.
-            ubar = (applied - u0) / h
+        applied, saturated = self.limiter.limit(u0, u_new, h)
+        drive = self.drive
+        if drive.ideal:
+            moved = applied
+            self._twist = ZERO_TWIST
+        else:
+            u_cmd = u_new if applied is None else applied
+            self._twist, moved = drive.command(u_cmd, h, (u_cmd - u0) / h)
+        if moved is not None:
+            # Redo Z_2 with the rate of the tag's velocity that the robot actually gets
+            # (docs/algorithm.md Secs. 9.5 and 11). One product gives z_2(h) and its phi at
+            # h/2 and h.
+            ubar = (moved - (u0 if drive.ideal else self._moved)) / h
             ys = np.column_stack([z2, ubar]) @ tr.sat_step
             phis[m:, 1:] = ys[:, SAT_STEP_PHI]
             z2_new = ys[:, SAT_STEP_Z2]
+            self._moved = moved
+        if applied is not None:
             u_new = applied
         self._rate_from = (u0, h)     # the applied rate (u_new - u0) / h, for snapshots
         self._z1 = y[:m, ROW_Z1]
@@ -268,8 +295,9 @@ class Supervisor:
 
         Returns the velocity command in agent 0's frame with a status: ``waiting`` until every
         link has delivered (and on the tick that starts the estimator), ``stale`` (zero,
-        integrators frozen) when a link is older than ``stale_timeout``, ``time_reset`` after
-        time went backwards, else ``ok``.
+        integrators frozen) when a link, or the odometry the base needs, is older than
+        ``stale_timeout`` (or has never arrived), ``time_reset`` after time went backwards,
+        else ``ok``.
         """
         if ranges is not None:
             for i, y in enumerate(ranges):
@@ -280,13 +308,14 @@ class Supervisor:
             self.reset()
             self._t_prev = t
             self._status = Status.TIME_RESET
-            return Command(t, np.zeros(2), Status.TIME_RESET)
+            return self._zero(t, Status.TIME_RESET)
         if not self._started:
             return self._start(t)
-        if self.intake.stale(t, self.config.stale_timeout):
+        if self.intake.stale(t, self.config.stale_timeout) or \
+                self.drive.stale(t, self.config.stale_timeout):
             self._t_prev = t
             self._status = Status.STALE
-            return Command(t, np.zeros(2), Status.STALE)
+            return self._zero(t, Status.STALE)
         if self._status == Status.STALE:
             self._resume()
         h = t - self._t_prev
@@ -310,14 +339,26 @@ class Supervisor:
         self._status = Status.OK
         return Command(t, self._u0.copy(), Status.OK,
                        switched=bool(event is not None and event.switched),
-                       saturated=saturated)
+                       saturated=saturated,
+                       twist=None if self.drive.ideal else self._twist)
+
+    def _zero(self, t: float, status: Status) -> Command:
+        """A zero command (the base is told to stop, and stops turning)."""
+        self.drive.hold()
+        self._twist = ZERO_TWIST
+        return Command(t, np.zeros(2), status,
+                       twist=None if self.drive.ideal else ZERO_TWIST)
 
     def _start(self, t: float) -> Command:
         """Wait for every link; at the first complete measurement start with ``Z_1 b = e``."""
         self._t_prev = t
         if not self.intake.complete():
             self._status = Status.WAITING
-            return Command(t, np.zeros(2), Status.WAITING)
+            return self._zero(t, Status.WAITING)
+        if not self.drive.ready():
+            # Every link delivers but the odometry the base needs does not: as a stale link.
+            self._status = Status.STALE
+            return self._zero(t, Status.STALE)
         self._started = True
         self._e = self.intake.error()
         # Start the estimator at the first measurement, Z_1 b = e: then R = Z_1 + G Z_2 - Q
@@ -328,7 +369,7 @@ class Supervisor:
         # This tick only starts the estimator and still commands zero: it is the last waiting
         # one, for the command and the state alike; control runs from the next tick.
         self._status = Status.WAITING
-        return Command(t, np.zeros(2), Status.WAITING)
+        return self._zero(t, Status.WAITING)
 
     def _resume(self) -> None:
         """
@@ -378,4 +419,8 @@ class Supervisor:
             switches=self.logic.switches, link_ages=self.intake.ages(t),
             links=tuple(LinkStats(**vars(s)) for s in self.intake.stats),
             saturated=self._saturated, fine_mode=self.fine_mode,
-            gain_mode=self.schedule.mode)
+            gain_mode=self.schedule.mode,
+            odom_age=self.drive.odom_age(t) if self.drive.needs_odom else math.nan,
+            heading=self.drive.heading,
+            twist=(float(self._u0[0]), float(self._u0[1]), 0.0) if self.drive.ideal
+            else self._twist)

@@ -71,6 +71,15 @@ class Command(NamedTuple):
     status: str
     switched: bool = False
     saturated: bool = False
+    #: The base command ``(linear.x, linear.y, angular.z)`` when it is not ``velocity``
+    #: itself (a unicycle base, formation_keeper.core.drive); None: ``(vx, vy, 0)``.
+    twist: tuple[float, float, float] | None = None
+
+    def base_twist(self) -> tuple[float, float, float]:
+        """The command for the base: ``(linear.x, linear.y, angular.z)``."""
+        if self.twist is not None:
+            return self.twist
+        return float(self.velocity[0]), float(self.velocity[1]), 0.0
 
 
 class Controller(Protocol):
