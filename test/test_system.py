@@ -39,8 +39,9 @@ def _environment() -> dict[str, str]:
     return node_environment(DOMAIN_ID)
 
 
-def _launcher_argv(duration: float, bag: Path | None, *extra: str) -> list[str]:
-    argv = [sys.executable, '-m', 'formation_keeper.launcher', str(CONFIG),
+def _launcher_argv(duration: float, bag: Path | None, *extra: str,
+                   config: Path = CONFIG) -> list[str]:
+    argv = [sys.executable, '-m', 'formation_keeper.launcher', str(config),
             '--duration', str(duration), '--domain-id', str(DOMAIN_ID), *extra]
     if bag is None:
         argv.append('--no-record')
@@ -75,21 +76,57 @@ def _stopped_cleanly(output: str, bag: Path | None) -> None:
     assert 'Traceback' not in output, output[-3000:]
 
 
-def test_launch_converges_and_records(tmp_path: Path) -> None:
-    """Default scenario, 1x: the truth range error ends below 0.1 m; the bag is closed."""
-    bag = _bag(tmp_path)
-    proc = subprocess.run(_launcher_argv(30.0, bag), env=_environment(), capture_output=True,
-                          text=True, timeout=90)
+def _launch_and_converge(duration: float, bag: Path | None, timeout: float,
+                         config: Path = CONFIG) -> None:
+    """Run the launcher: exit 0, final truth range error below CONVERGED, clean stops."""
+    proc = subprocess.run(_launcher_argv(duration, bag, config=config), env=_environment(),
+                          capture_output=True, text=True, timeout=timeout)
     output = proc.stdout + proc.stderr
     assert proc.returncode == 0, output[-3000:]
     match = FINAL.search(output)
     assert match, output[-3000:]
     assert float(match.group(1)) < CONVERGED, output[-3000:]
     _stopped_cleanly(output, bag)
+
+
+def test_launch_converges_and_records(tmp_path: Path) -> None:
+    """Default scenario, 1x: the truth range error ends below 0.1 m; the bag is closed."""
+    bag = _bag(tmp_path)
+    _launch_and_converge(30.0, bag, 90.0)
     _check_bag(bag)
     if bag is None:
         pytest.skip('converged, but recording not checked: formation_keeper/nodes/recorder.py '
                     'does not exist yet (ran with --no-record)')
+
+
+def test_unicycle_stack_converges_with_planar_commands_and_odometry(tmp_path: Path) -> None:
+    """
+    config/unicycle.yaml live: a lagging differential drive with its tag ahead, the supervisor
+    on odometry. It converges; the bag holds /odom; every command is linear.x and angular.z
+    only; replay reproduces the commands from the input log, odometry included.
+    """
+    if not HAVE_RECORDER:
+        pytest.skip('needs the recorder')
+    from rosbags.highlevel import AnyReader
+
+    from formation_keeper.analysis.replay import replay
+    bag = tmp_path / 'bag'
+    _launch_and_converge(40.0, bag, 120.0, REPO / 'config' / 'unicycle.yaml')
+    commands = odometry = 0
+    with AnyReader([bag]) as reader:
+        wanted = [c for c in reader.connections if c.topic in ('/cmd_vel', '/odom')]
+        assert {c.topic for c in wanted} == {'/cmd_vel', '/odom'}
+        for connection, _, raw in reader.messages(connections=wanted):
+            msg = reader.deserialize(raw, connection.msgtype)
+            if connection.topic == '/odom':
+                odometry += 1
+                assert msg.child_frame_id == 'base_link' and msg.header.frame_id == 'odom'
+                continue
+            commands += 1
+            assert (msg.linear.y, msg.linear.z, msg.angular.x, msg.angular.y) == (0, 0, 0, 0)
+    assert commands > 500 and odometry > 500, (commands, odometry)
+    result = replay(bag)
+    assert result.summary['reproduced'], result.summary
 
 
 def test_launcher_stops_cleanly_on_sigint(tmp_path: Path) -> None:

@@ -170,6 +170,8 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
         for link, ts, y, stamp in tk.samples:
             if 0 <= link < cfg.n:
                 verdicts.append((link, ts, y, sup.add_range(link, ts, y, stamp)))
+        for odom in tk.odometry:
+            sup.add_odometry(*odom)
         cmd = sup.update(tk.t)
         snap = sup.snapshot()
         vel[i] = cmd.velocity

@@ -28,6 +28,7 @@ from typing import Mapping, Sequence
 from builtin_interfaces.msg import Time
 from diagnostic_msgs.msg import DiagnosticStatus, KeyValue
 from geometry_msgs.msg import Point, Pose, PoseStamped, Quaternion, Twist, TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
@@ -140,19 +141,54 @@ def range_message(value: float, t: float, frame_id: str, min_range: float, max_r
 
 
 # ------------------------------------------------------------------------------- velocities
-def velocity_to_twist(velocity: FloatArray) -> Twist:
-    """``[vx, vy]`` (m/s, agent 0's frame) to a planar ``Twist``."""
+def base_twist_to_twist(twist: Sequence[float]) -> Twist:
+    """``(linear.x, linear.y, angular.z)`` to a ``Twist`` (every other field exactly 0)."""
     msg = Twist()
-    msg.linear.x = float(velocity[0])
-    msg.linear.y = float(velocity[1])
+    msg.linear.x = float(twist[0])
+    msg.linear.y = float(twist[1])
+    msg.angular.z = float(twist[2])
     return msg
 
 
-def velocity_to_twist_stamped(velocity: FloatArray, t: float, frame_id: str) -> TwistStamped:
-    """``[vx, vy]`` to a ``TwistStamped`` at ``t`` in ``frame_id``."""
-    msg = TwistStamped(twist=velocity_to_twist(velocity))
+def base_twist_to_twist_stamped(twist: Sequence[float], t: float,
+                                frame_id: str) -> TwistStamped:
+    """``(linear.x, linear.y, angular.z)`` to a ``TwistStamped`` at ``t`` in ``frame_id``."""
+    msg = TwistStamped(twist=base_twist_to_twist(twist))
     msg.header.stamp = seconds_to_time(t)
     msg.header.frame_id = frame_id
+    return msg
+
+
+def twist_to_base_twist(msg: Twist) -> tuple[float, float, float]:
+    """A ``Twist`` to ``(linear.x, linear.y, angular.z)`` (may be non-finite)."""
+    return float(msg.linear.x), float(msg.linear.y), float(msg.angular.z)
+
+
+def quaternion_yaw(q: Quaternion) -> float:
+    """The yaw (rotation about z, rad) of a quaternion; NaN if it is not finite or zero."""
+    x, y, z, w = float(q.x), float(q.y), float(q.z), float(q.w)
+    if not all(math.isfinite(v) for v in (x, y, z, w)) or x == y == z == w == 0.0:
+        return math.nan
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def odometry_sample(msg: Odometry) -> tuple[float, float, float, float]:
+    """``(yaw, vx, vy, wz)`` of an ``Odometry``: pose yaw, twist in the child frame."""
+    tw = msg.twist.twist
+    return (quaternion_yaw(msg.pose.pose.orientation), float(tw.linear.x),
+            float(tw.linear.y), float(tw.angular.z))
+
+
+def odometry_message(position: Sequence[float], yaw: float, twist: Sequence[float], t: float,
+                     frame_id: str = 'odom', child_frame_id: str = 'base_link') -> Odometry:
+    """An ``Odometry`` (REP 105: pose in ``frame_id``, twist in ``child_frame_id``)."""
+    msg = Odometry()
+    msg.header.stamp = seconds_to_time(t)
+    msg.header.frame_id = frame_id
+    msg.child_frame_id = child_frame_id
+    msg.pose.pose.position = Point(x=float(position[0]), y=float(position[1]), z=0.0)
+    msg.pose.pose.orientation = yaw_quaternion(yaw)
+    msg.twist.twist = base_twist_to_twist(twist)
     return msg
 
 
@@ -172,7 +208,8 @@ def state_labels(names: Sequence[str], n_e: int) -> list[str]:
     for name in names:
         labels += [f'age_{name}', f'held_{name}', f'accepted_{name}', f'gated_{name}',
                    f'invalid_{name}']
-    return labels + ['fine_mode', 'track_mode']
+    return labels + ['fine_mode', 'track_mode', 'heading', 'odom_age', 'cmd_linear_x',
+                     'cmd_linear_y', 'cmd_angular_z']
 
 
 def state_vector(state: SupervisorState) -> FloatArray:
@@ -185,8 +222,9 @@ def state_vector(state: SupervisorState) -> FloatArray:
         links += [age, s.held, float(s.accepted), float(s.gated), float(s.invalid)]
     return np.concatenate([np.asarray(head, dtype=float), state.g_hat.ravel(),
                            np.asarray(mid, dtype=float), state.e.ravel(), state.e_hat.ravel(),
-                           np.asarray(links, dtype=float), [float(state.fine_mode),
-                                                          float(state.gain_mode == 'track')]])
+                           np.asarray(links, dtype=float),
+                           [float(state.fine_mode), float(state.gain_mode == 'track'),
+                            state.heading, state.odom_age, *state.twist]])
 
 
 def state_to_multiarray(state: SupervisorState, names: Sequence[str]) -> Float64MultiArray:
@@ -230,7 +268,12 @@ def diagnostic_values(state: SupervisorState, names: Sequence[str],
         ('command vy [m/s]', _fmt(float(state.velocity[1]))),
         ('saturated', str(state.saturated).lower()),
         ('gains', state.gain_mode),
+        ('base command [linear.x, linear.y, angular.z]',
+         '[' + ', '.join(_fmt(v) for v in state.twist) + ']'),
+        ('heading from start [rad]', _fmt(state.heading)),
     ]
+    if not math.isnan(state.odom_age):
+        values.append(('odom age [s]', _fmt(state.odom_age)))
     for name, age, s in zip(names, state.link_ages, state.links):
         values += [
             (f'{name} age [s]', _fmt(age)),
@@ -267,9 +310,11 @@ def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout
     """
     if state.status == Status.STALE:
         stale = [n for n, age in zip(names, state.link_ages) if not age <= stale_timeout]
-        return DiagnosticStatus.STALE, ('no range for more than '
-                                        f'{stale_timeout:g} s from {", ".join(stale)}: '
-                                        'commanding zero')
+        what = [f'no range for more than {stale_timeout:g} s from {", ".join(stale)}'] \
+            if stale else []
+        if not state.odom_age <= stale_timeout and not math.isnan(state.odom_age):
+            what.append(f'no odom for more than {stale_timeout:g} s')
+        return DiagnosticStatus.STALE, '; '.join(what or ['stale']) + ': commanding zero'
     if command_fault:
         return DiagnosticStatus.ERROR, 'non-finite command replaced by zero'
     warnings = []

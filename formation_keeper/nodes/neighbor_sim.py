@@ -3,24 +3,31 @@ The ``neighbor_sim`` node: the truth of a scenario, for running the supervisor w
 
 It moves the neighbours (eq. 1, or along the formation path of ``path_segments``, turning the
 shape with it if ``formation_rotates``: the core's :class:`~formation_keeper.core.scenario.Truth`,
-the same as the headless ``simulate``) and agent 0, which integrates the velocity command it
-receives (eq. 2, in agent 0's own frame, rotated by the hidden ``agent0_heading``), and measures
-noisy ranges with the core's noise model.
+the same as the headless ``simulate``) and agent 0, whose body (:class:`~formation_keeper.core.
+body.Body`: holonomic or unicycle, with ``base_time_constant`` lag and ``max_acceleration``) moves
+with the velocity command it receives (eq. 2, in its own frame, whose heading starts at the
+hidden ``agent0_heading``), and measures noisy ranges from its tag (``tag_offset``) with the
+core's noise model.
 
 Topics (relative names):
 
-* subscribes ``cmd_vel`` (``geometry_msgs/Twist``) and ``cmd_vel_stamped`` (``TwistStamped``);
-  a command older than :data:`COMMAND_TIMEOUT` counts as zero, as a real base's watchdog does;
+* subscribes ``cmd_vel`` (``geometry_msgs/Twist``) and ``cmd_vel_stamped`` (``TwistStamped``):
+  ``linear.x``, ``linear.y`` (ignored by a unicycle) and ``angular.z``; a command older than
+  :data:`COMMAND_TIMEOUT` counts as zero, as a real base's watchdog does;
+* publishes ``odom`` (``nav_msgs/Odometry``, REP 105: header frame ``odom``, child frame
+  ``base_link``, twist in the child frame) at ``odom_rate``: the base's pose relative to its
+  start, its yaw with ``odom_yaw_drift`` and both with ``odom_noise_std`` noise;
 * publishes ``range/<neighbor>`` (``sensor_msgs/Range``, sensor-data QoS) at ``range_rate`` per
   link, each link with its own random phase; lost samples (dropouts) are not published; values
   outside ``[range_min, range_max]`` are sent as -Inf/+Inf (REP 117). Range has no radio type:
   UWB ranges carry ``radiation_type = ULTRASOUND`` by convention (see
   :mod:`formation_keeper.nodes.conversions`), ``field_of_view = 0`` and
   ``variance = noise_std^2``;
-* ``truth/agent0`` and ``truth/<neighbor>`` (``geometry_msgs/PoseStamped`` in ``world_frame``;
-  a neighbour's orientation is the path heading if the formation rotates, else the identity)
-  and ``truth/range_error`` (``std_msgs/Float64``, sqrt(sum_i (||x_i - x_0|| - d_i)^2), only if
-  ``desired_distances`` is set) at :data:`POSE_RATE`; ``truth/markers``
+* ``truth/agent0`` (the tag's position and the base's yaw) and ``truth/<neighbor>``
+  (``geometry_msgs/PoseStamped`` in ``world_frame``; a neighbour's orientation is the path
+  heading if the formation rotates, else the identity) and ``truth/range_error``
+  (``std_msgs/Float64``, sqrt(sum_i (||x_i - x_0|| - d_i)^2), only if ``desired_distances``
+  is set) at :data:`POSE_RATE`; ``truth/markers``
   (``visualization_msgs/MarkerArray``) at :data:`MARKER_RATE`;
 * ``/clock`` (``rosgraph_msgs/Clock``) every step when ``publish_clock`` is true.
 
@@ -38,6 +45,7 @@ import sys
 from typing import Any
 
 from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.typing import NDArray
 from rclpy.clock import Clock, ClockType
@@ -48,6 +56,7 @@ from sensor_msgs.msg import Range
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
 
+from formation_keeper.core.body import Body
 from formation_keeper.core.config import (
     NEIGHBOR_SIM_NODE_PARAMETERS,
     ScenarioConfig,
@@ -108,13 +117,17 @@ class NeighborSimNode(Node):
         self.desired = np.array(desired, dtype=float) if desired else None
 
         self.truth = Truth(cfg)
+        self.body = Body(cfg)
+        self.base0 = (self.body.x, self.body.y)
         self.noise = noise_model(cfg)
         self.rng = np.random.default_rng(cfg.seed)
+        self.odom_rng = np.random.default_rng([cfg.seed, 105])
+        self.odom_period = 1.0 / float(values['odom_rate'])
         self.period = 1.0 / cfg.range_rate
         self.phases = self.rng.random(cfg.n) * self.period
         self.next_index = np.zeros(cfg.n, dtype=np.int64)
         self.variance = cfg.noise_std ** 2
-        self.command = np.zeros(2)
+        self.command = (0.0, 0.0, 0.0)
         self.command_expiry = -math.inf
         self.commands_received = 0
         self.samples_published = 0
@@ -125,11 +138,13 @@ class NeighborSimNode(Node):
         self._epoch = 0.0                  # stamp time of simulated t = 0
         self._next_pose = 0.0
         self._next_marker = 0.0
+        self._next_odom = 0.0
 
         self._range_pubs = [self.create_publisher(Range, f'range/{name}',
                                                   qos_profile_sensor_data)
                             for name in cfg.neighbor_names]
         self._agent0_pub = self.create_publisher(PoseStamped, 'truth/agent0', 10)
+        self._odom_pub = self.create_publisher(Odometry, 'odom', 10)
         self._neighbor_pubs = [self.create_publisher(PoseStamped, f'truth/{name}', 10)
                                for name in cfg.neighbor_names]
         self._marker_pub = self.create_publisher(MarkerArray, 'truth/markers', 10)
@@ -163,17 +178,17 @@ class NeighborSimNode(Node):
 
     # ------------------------------------------------------------------------ callbacks
     def _on_twist(self, msg: Twist) -> None:
-        self._set_command(conv.twist_to_velocity(msg))
+        self._set_command(conv.twist_to_base_twist(msg))
 
     def _on_twist_stamped(self, msg: TwistStamped) -> None:
-        self._set_command(conv.twist_to_velocity(msg.twist))
+        self._set_command(conv.twist_to_base_twist(msg.twist))
 
-    def _set_command(self, velocity: FloatArray) -> None:
+    def _set_command(self, velocity: tuple[float, float, float]) -> None:
         self.commands_received += 1
-        if not np.all(np.isfinite(velocity)):
+        if not all(math.isfinite(v) for v in velocity):
             self.get_logger().warning('non-finite velocity command treated as zero',
                                       throttle_duration_sec=1.0)
-            velocity = np.zeros(2)
+            velocity = (0.0, 0.0, 0.0)
         t = self._sim_time()
         if t is None:
             return
@@ -190,36 +205,43 @@ class NeighborSimNode(Node):
         assert t is not None
         if self._clock_pub is not None:
             self._clock_pub.publish(conv.clock_message(self._epoch + t))
-        if t < self.truth.t:
+        if t < self.body.t:
             self.get_logger().warning('clock went backwards: step skipped',
                                       throttle_duration_sec=1.0)
             return
         self._advance_to(t)
+        if own >= self._next_odom:
+            self._next_odom = max(self._next_odom + self.odom_period, own)
+            self._publish_odometry(t)
         if own >= self._next_pose:
             self._next_pose = max(self._next_pose + 1.0 / POSE_RATE, own)
             self._publish_truth(t)
         if own >= self._next_marker:
             self._next_marker = max(self._next_marker + 1.0 / MARKER_RATE, own)
             self._marker_pub.publish(conv.formation_markers(
-                self.truth.x0, self.truth.neighbors(t), self._epoch + t, self.world_frame))
+                self.body.tag_position(), self.truth.neighbors(t), self._epoch + t,
+                self.world_frame))
 
     # ---------------------------------------------------------------------------- truth
     def _advance_to(self, t: float) -> None:
         """Measure every range due up to ``t`` and move agent 0 there (watchdog applied)."""
-        if t <= self.truth.t:
+        if t <= self.body.t:
             return
-        if self.command_expiry < t and np.any(self.command != 0.0):
-            if self.command_expiry > self.truth.t:
+        if self.command_expiry < t and any(self.command):
+            if self.command_expiry > self.body.t:
                 self._measure_and_move(self.command_expiry, self.command)
-            self.command = np.zeros(2)
+            self.command = (0.0, 0.0, 0.0)
         self._measure_and_move(t, self.command)
 
-    def _measure_and_move(self, t: float, command: FloatArray) -> None:
-        """Publish the range samples in ``(truth.t, t]`` (command held), then move to ``t``."""
+    def _measure_and_move(self, t: float, command: tuple[float, float, float]) -> None:
+        """Publish the range samples in ``(body.t, t]`` (command held), then move to ``t``."""
         times, links = self._due_samples(t)
         if times.size:
-            true = np.array([self.truth.ranges(ts, command)[link]
-                             for ts, link in zip(times, links)])
+            true = np.empty(times.shape[0])
+            for k, (ts, link) in enumerate(zip(times.tolist(), links.tolist())):
+                self.body.advance(ts, command)
+                tag = np.array(self.body.tag_position())
+                true[k] = float(np.linalg.norm(self.truth.neighbors(ts)[link] - tag))
             measured = self.noise.corrupt(true, links, self.rng)
             for ts, link, y in zip(times, links, measured):
                 if math.isnan(y):
@@ -228,7 +250,9 @@ class NeighborSimNode(Node):
                     float(y), self._epoch + float(ts), RANGE_FRAME, self.range_min,
                     self.range_max, self.variance))
                 self.samples_published += 1
-        self.truth.advance(t, command)
+        self.body.advance(t, command)
+        self.truth.x0 = np.array(self.body.tag_position())
+        self.truth.t = t
 
     def _due_samples(self, t: float) -> tuple[FloatArray, NDArray[np.int64]]:
         """Times and links of the samples due in ``(truth.t, t]``, in time order."""
@@ -253,14 +277,25 @@ class NeighborSimNode(Node):
     def _publish_truth(self, t: float) -> None:
         stamp = self._epoch + t
         neighbors = self.truth.neighbors(t)
-        self._agent0_pub.publish(conv.pose_stamped(self.truth.x0, self.truth.heading, stamp,
-                                                   self.world_frame))
+        self._agent0_pub.publish(conv.pose_stamped(self.body.tag_position(), self.body.psi,
+                                                   stamp, self.world_frame))
         yaw = self.truth.formation_heading(t) if self.truth.rotates else 0.0
         for pub, p in zip(self._neighbor_pubs, neighbors):
             pub.publish(conv.pose_stamped(p, yaw, stamp, self.world_frame))
         if self._error_pub is not None and self.desired is not None:
-            error = range_error_norm(neighbors, self.truth.x0, self.desired)
+            error = range_error_norm(neighbors, np.array(self.body.tag_position()),
+                                     self.desired)
             self._error_pub.publish(conv.float64(error))
+
+    def _publish_odometry(self, t: float) -> None:
+        """Agent 0's odometry (REP 105): pose relative to its start pose, twist in base_link."""
+        body = self.body
+        yaw, vx, vy, wz = body.odometry(self.odom_rng)
+        c, s = math.cos(body.psi0), math.sin(body.psi0)
+        dx, dy = body.x - self.base0[0], body.y - self.base0[1]
+        position = (c * dx + s * dy, -s * dx + c * dy)
+        self._odom_pub.publish(conv.odometry_message(position, yaw, (vx, vy, wz),
+                                                     self._epoch + t))
 
 
 def main(args: list[str] | None = None) -> int:

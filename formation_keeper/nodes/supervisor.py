@@ -4,10 +4,14 @@ The ``supervisor`` node: the range-only formation keeper on agent 0, thin over t
 Topics (relative names, so ``-r __ns:=/agent0`` and remaps integrate it with another stack):
 
 * subscribes ``range/<neighbor>`` (``sensor_msgs/Range``, sensor-data QoS), one per name in
-  ``neighbor_names``;
+  ``neighbor_names``, and ``odom`` (``nav_msgs/Odometry``, sensor-data QoS, which also matches
+  reliable publishers) when the base needs it (``velocity_source: odom``, or a unicycle with
+  ``heading_source: odom``): its pose's yaw and its twist in the child frame (REP 105);
 * publishes ``cmd_vel`` (``geometry_msgs/Twist``, or ``TwistStamped`` with
-  ``use_stamped_cmd_vel``; reliable) every control tick, ``~/state`` (labelled
-  ``std_msgs/Float64MultiArray``, see :mod:`formation_keeper.nodes.conversions`) every tick and
+  ``use_stamped_cmd_vel``; reliable) every control tick: ``linear.x`` and ``linear.y`` for a
+  holonomic base, ``linear.x`` and ``angular.z`` for a unicycle, every other field 0;
+  ``~/state`` (labelled ``std_msgs/Float64MultiArray``, see
+  :mod:`formation_keeper.nodes.conversions`) every tick and
   ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) every ``diagnostics_period``.
 
 Time: the node's clock (``use_sim_time`` works). A range's sample time is the clock at receipt,
@@ -33,6 +37,7 @@ from typing import Any
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
+from nav_msgs.msg import Odometry
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
@@ -147,6 +152,7 @@ class SupervisorNode(Node):
         # What the core saw and did, tick by tick, for `formation-keeper replay`.
         self._inputs_pub = self.create_publisher(Float64MultiArray, '~/inputs', INPUTS_QOS)
         self._samples: list[tuple[int, float, float, float]] = []
+        self._odometry: list[tuple[float, float, float, float, float]] = []
         self._tick = 0
         self._config_pub = self.create_publisher(String, '~/config', CONFIG_QOS)
         core_values = spec_values(values, SUPERVISOR_PARAMETERS)
@@ -156,6 +162,9 @@ class SupervisorNode(Node):
         for i, name in enumerate(self.names):
             self.create_subscription(Range, f'range/{name}', functools.partial(self._on_range, i),
                                      qos_profile_sensor_data)
+        self._odom_sub = (self.create_subscription(Odometry, 'odom', self._on_odom,
+                                                   qos_profile_sensor_data)
+                          if self.supervisor.drive.needs_odom else None)
         self.create_timer(1.0 / self.config.control_rate, self._on_tick)
         # The control timer runs on the node clock, which stops when /clock stops (sim time).
         # A steady-clock watchdog then commands zero and reports, as for a stale link.
@@ -179,11 +188,17 @@ class SupervisorNode(Node):
         balls = 'unconstrained' if pset.unconstrained else f'{len(pset.balls)} balls'
         topic = self._cmd_pub.topic_name
         kind = 'TwistStamped' if self.stamped else 'Twist'
+        base = f'{cfg.base_type} base'
+        if cfg.base_type == 'unicycle':
+            base += f' (heading from {cfg.heading_source})'
+        base += f', estimator driven by the {cfg.velocity_source}'
+        if self._odom_sub is not None:
+            base += f' ({self._odom_sub.topic_name})'
         self.get_logger().info(
             f'{cfg.n} neighbours ({", ".join(self.names)}), parameter set P: {balls} '
             f'({cfg.parameter_set}), control {cfg.control_rate:g} Hz, dwell_time '
             f'{cfg.dwell_time:g} s, max_speed {cfg.max_speed:g} m/s, stale_timeout '
-            f'{cfg.stale_timeout:g} s; {kind} on {topic}')
+            f'{cfg.stale_timeout:g} s; {base}; {kind} on {topic}')
 
     def _start_dwell_bound(self) -> None:
         """Compute the dwell-time bound in a spawned, niced process (it takes seconds)."""
@@ -255,6 +270,13 @@ class SupervisorNode(Node):
         self.supervisor.add_range(link, t, sample.value, sample.stamp)
         self._samples.append((link, t, sample.value, sample.stamp))
 
+    def _on_odom(self, msg: Odometry) -> None:
+        t = self._now()
+        yaw, vx, vy, wz = conv.odometry_sample(msg)
+        # Non-finite values are refused and counted by the core (the drive's counters).
+        self.supervisor.add_odometry(t, yaw, vx, vy, wz)
+        self._odometry.append((t, yaw, vx, vy, wz))
+
     def _on_watchdog(self) -> None:
         silent = time.monotonic() - self._last_tick_wall
         if silent <= self.config.stale_timeout:
@@ -264,7 +286,7 @@ class SupervisorNode(Node):
             self.get_logger().warning(
                 f'no control tick for {silent:.2f} s: the node clock has stopped (is /clock '
                 'still published?); commanding zero')
-        self._publish_command(np.zeros(2), self._now())
+        self._publish_command((0.0, 0.0, 0.0), self._now())
         now = time.monotonic()
         if now - self._stall_reported >= 1.0:
             self._stall_reported = now
@@ -282,17 +304,19 @@ class SupervisorNode(Node):
             self.get_logger().info('node clock running again: control resumes')
         t = self._now()
         cmd = self.supervisor.update(t)
-        velocity = cmd.velocity
-        if not np.all(np.isfinite(velocity)):
-            velocity = np.zeros(2)
+        twist = cmd.base_twist()
+        if not all(math.isfinite(v) for v in twist):
+            twist = (0.0, 0.0, 0.0)
             self._command_faults += 1
             self._fault_in_period = True
             self.get_logger().error('non-finite command replaced by zero',
                                     throttle_duration_sec=1.0)
-        self._publish_command(velocity, t)
+        self._publish_command(twist, t)
         self._inputs_pub.publish(Float64MultiArray(
-            data=encode_inputs(t, self._tick, cmd.velocity, cmd.status, self._samples)))
+            data=encode_inputs(t, self._tick, cmd.velocity, cmd.status, self._samples,
+                               self._odometry)))
         self._samples.clear()
+        self._odometry.clear()
         self._tick += 1
         self._log_transition(cmd.status, t)
         if cmd.switched:
@@ -302,11 +326,11 @@ class SupervisorNode(Node):
         self._state_pub.publish(conv.state_to_multiarray(self.supervisor.snapshot(t),
                                                          self.names))
 
-    def _publish_command(self, velocity: np.ndarray, t: float) -> None:
+    def _publish_command(self, twist: tuple[float, float, float], t: float) -> None:
         if self.stamped:
-            self._cmd_pub.publish(conv.velocity_to_twist_stamped(velocity, t, self.frame_id))
+            self._cmd_pub.publish(conv.base_twist_to_twist_stamped(twist, t, self.frame_id))
         else:
-            self._cmd_pub.publish(conv.velocity_to_twist(velocity))
+            self._cmd_pub.publish(conv.base_twist_to_twist(twist))
 
     def _log_transition(self, status: str, t: float) -> None:
         previous = self._status
@@ -319,11 +343,16 @@ class SupervisorNode(Node):
                         f'(reset {self.supervisor.time_resets})')
         elif status == Status.STALE:
             self._stale_in_period = True
-            ages = self.supervisor.snapshot(t).link_ages
-            stale = [f'{n} ({age:.2f} s)' for n, age in zip(self.names, ages)
-                     if not age <= self.config.stale_timeout]
-            log.warning(f'no range for more than {self.config.stale_timeout:g} s from '
-                        f'{", ".join(stale)}: commanding zero, integrators frozen')
+            snap = self.supervisor.snapshot(t)
+            timeout = self.config.stale_timeout
+            stale = [f'{n} ({age:.2f} s)' for n, age in zip(self.names, snap.link_ages)
+                     if not age <= timeout]
+            if stale:
+                log.warning(f'no range for more than {timeout:g} s from '
+                            f'{", ".join(stale)}: commanding zero, integrators frozen')
+            if not snap.odom_age <= timeout and not math.isnan(snap.odom_age):
+                log.warning(f'no odom for more than {timeout:g} s '
+                            f'({snap.odom_age:.2f} s): commanding zero, integrators frozen')
         elif status == Status.OK and previous == Status.STALE:
             log.info(f'all links delivering again after {t - self._status_since:.2f} s: '
                      'resuming')
@@ -352,6 +381,11 @@ class SupervisorNode(Node):
                  'dwell time [s]': f'{self.config.dwell_time:g}',
                  'dwell-time bound [s]': ('not computed' if self._dwell_bound is None
                                           else f'{self._dwell_bound:.4g}')}
+        drive = self.supervisor.drive
+        if drive.needs_odom:
+            extra['odom received'] = str(drive.received)
+            extra['odom invalid'] = str(drive.invalid)
+            extra['odom out of order'] = str(drive.out_of_order)
         for name, future, kinds in zip(self.names, self._future_stamps, self._invalid_kinds):
             extra[f'{name} future stamps'] = str(future)
             extra[f'{name} invalid kinds'] = ', '.join(
@@ -366,7 +400,7 @@ class SupervisorNode(Node):
     # ------------------------------------------------------------------------- shutdown
     def stop(self) -> None:
         """Publish a final zero command (the robot must not keep the last one)."""
-        self._publish_command(np.zeros(2), self._now())
+        self._publish_command((0.0, 0.0, 0.0), self._now())
         self._cmd_pub.wait_for_all_acked(Duration(nanoseconds=int(FINAL_COMMAND_TIMEOUT * 1e9)))
 
     def destroy_node(self) -> None:
