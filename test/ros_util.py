@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+import signal
+import subprocess
 import sys
 import time
 from typing import Any, Callable, Iterator
@@ -30,6 +32,36 @@ def node_environment(domain: int) -> dict[str, str]:
     env.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     env['PYTHONPATH'] = os.pathsep.join(filter(None, [str(REPO), env.get('PYTHONPATH')]))
     return env
+
+
+class NodeProcess:
+    """A node started as a child process (``argv``), its output in the file ``log``."""
+
+    def __init__(self, argv: list[str], log: Path, env: dict[str, str]) -> None:
+        self.log = log
+        self._output = open(log, 'w')  # noqa: SIM115 - closed in stop()
+        self.process = subprocess.Popen(argv, env=env, stdout=self._output,
+                                        stderr=subprocess.STDOUT, cwd=REPO)
+
+    def output(self) -> str:
+        """Return what the process printed so far."""
+        return self.log.read_text()
+
+    def alive(self) -> bool:
+        """Whether the process still runs."""
+        return self.process.poll() is None
+
+    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
+        """Send `sig` (if still running), wait for the exit and return the exit code."""
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+        try:
+            return self.process.wait(timeout)
+        finally:
+            if self.process.poll() is None:
+                self.process.kill()
+                self.process.wait()
+            self._output.close()
 
 
 class Spinner:

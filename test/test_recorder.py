@@ -12,7 +12,6 @@ from collections.abc import Callable, Iterator
 import os
 from pathlib import Path
 import signal
-import subprocess
 import sys
 import time
 
@@ -23,7 +22,7 @@ from rclpy.context import Context
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import DurabilityPolicy, qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from ros_util import node_environment, pick_test_domain
+from ros_util import node_environment, NodeProcess, pick_test_domain
 from rosbags import rosbag2, typesys
 from sensor_msgs.msg import Range
 
@@ -31,9 +30,6 @@ from formation_keeper.bag.reader import BagReader
 from formation_keeper.bag.salvage import salvage
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.nodes.recorder import Recorder
-
-REPO = Path(__file__).resolve().parents[1]
-
 
 pytestmark = pytest.mark.ros
 DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RECORDER', (83, 86, 89))
@@ -49,33 +45,14 @@ def _environment() -> dict[str, str]:
     return node_environment(DOMAIN_ID)
 
 
-class RecorderProcess:
+class RecorderProcess(NodeProcess):
     """A ``recorder`` child process with its output in a file."""
 
     def __init__(self, log: Path, *parameters: str) -> None:
         args = [sys.executable, '-m', 'formation_keeper.nodes.recorder', '--ros-args']
         for parameter in parameters:
             args += ['-p', parameter]
-        self.log = log
-        self._output = open(log, 'w')  # noqa: SIM115 - closed in stop()
-        self.process = subprocess.Popen(args, env=_environment(), stdout=self._output,
-                                        stderr=subprocess.STDOUT, cwd=REPO)
-
-    def output(self) -> str:
-        """Return what the recorder printed so far."""
-        return self.log.read_text()
-
-    def stop(self, sig: int = signal.SIGINT, timeout: float = 15.0) -> int:
-        """Send `sig` (if still running), wait for the exit and return the exit code."""
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-        try:
-            return self.process.wait(timeout)
-        finally:
-            if self.process.poll() is None:
-                self.process.kill()
-                self.process.wait()
-            self._output.close()
+        super().__init__(args, log, _environment())
 
 
 @pytest.fixture
