@@ -7,20 +7,28 @@ namespace of this process's own, publish a driver's messages from this test's no
 (``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``) in a domain of these tests' own
 (``FK_TEST_DOMAIN_ID_RANGE_ADAPTER``, else the first free of 61, 64, 67).
 
-``visualization_msgs/MarkerArray`` stands in for a driver's array of peers.
+A real array message type: the session fixture :func:`uwb_msgs` builds, in a temporary colcon
+workspace against the PyPI wheels, a message package shaped like nlink_parser's
+``LinktrackNodeframe2`` (a header and ``nodes[]`` of ``uint8 id, float32 dis``); it is skipped,
+saying why, only when the build tools are missing. ``visualization_msgs/MarkerArray`` stands in
+for a driver's array where a type that is installed anyway is enough.
 """
 
 from __future__ import annotations
 
 import ast
 from collections.abc import Callable, Iterator
+import ctypes
+import importlib
 import math
 import os
 from pathlib import Path
+import shutil
 import signal
+import subprocess
 import sys
 import time
-from types import SimpleNamespace
+from types import ModuleType, SimpleNamespace
 from typing import Any
 
 from builtin_interfaces.msg import Time
@@ -459,3 +467,143 @@ def test_bad_parameters_exit_2_naming_the_parameter(
     assert f"parameter '{parameter}'" in output and fragment in output, output
     assert 'Traceback' not in output
     assert len(output.strip().splitlines()) == 1, output
+
+
+# ------------------------------------------------- a real array type, built with colcon
+MSG_PACKAGE = 'fk_test_uwb_msgs'
+PACKAGE_XML = f"""<?xml version="1.0"?>
+<package format="3">
+  <name>{MSG_PACKAGE}</name>
+  <version>0.0.1</version>
+  <description>Test messages shaped like nlink_parser's LinktrackNodeframe2.</description>
+  <maintainer email="maintainers@formation-keeper.org">formation_keeper</maintainer>
+  <license>Apache-2.0</license>
+  <buildtool_depend>ament_cmake</buildtool_depend>
+  <buildtool_depend>rosidl_default_generators</buildtool_depend>
+  <depend>std_msgs</depend>
+  <exec_depend>rosidl_default_runtime</exec_depend>
+  <member_of_group>rosidl_interface_packages</member_of_group>
+  <export><build_type>ament_cmake</build_type></export>
+</package>
+"""
+# The wheels' exported targets name the include directory of the Python they were built with
+# (/opt/python/...): replaced by this one's.
+CMAKE_LISTS = f"""cmake_minimum_required(VERSION 3.8)
+project({MSG_PACKAGE})
+find_package(ament_cmake REQUIRED)
+find_package(rosidl_default_generators REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(Python3 REQUIRED COMPONENTS Development)
+foreach(pkg builtin_interfaces std_msgs)
+  set(target ${{pkg}}::${{pkg}}__rosidl_generator_py)
+  if(TARGET ${{target}})
+    get_target_property(dirs ${{target}} INTERFACE_INCLUDE_DIRECTORIES)
+    list(FILTER dirs EXCLUDE REGEX "^/opt/python/")
+    list(APPEND dirs ${{Python3_INCLUDE_DIRS}})
+    set_target_properties(${{target}} PROPERTIES INTERFACE_INCLUDE_DIRECTORIES "${{dirs}}")
+  endif()
+endforeach()
+rosidl_generate_interfaces(${{PROJECT_NAME}} msg/Node.msg msg/Nodeframe.msg
+                           DEPENDENCIES std_msgs)
+ament_package()
+"""
+MESSAGES = {
+    'Node.msg': 'uint8 role\nuint8 id\nfloat32 dis\nfloat32 fp_rssi\nfloat32 rx_rssi\n',
+    'Nodeframe.msg': 'std_msgs/Header header\nuint8 role\nuint8 id\nfloat32[3] pos_3d\n'
+                     'Node[] nodes\n',
+}
+# The package's C libraries, in the order they need each other.
+LIBRARIES = ('generator_c', 'typesupport_fastrtps_c', 'typesupport_introspection_c',
+             'typesupport_c', 'generator_py')
+
+
+def _missing_build_tools() -> list[str]:
+    bin_dir = Path(sys.executable).parent
+    share = Path(sys.prefix) / 'share'
+    checks = {
+        'colcon': (bin_dir / 'colcon').exists(),
+        'cmake': shutil.which('cmake') is not None,
+        'a C and a C++ compiler': bool(shutil.which('cc') and shutil.which('c++')),
+        'ament_cmake': (share / 'ament_cmake' / 'cmake').is_dir(),
+        'rosidl_default_generators': (share / 'rosidl_default_generators').is_dir(),
+    }
+    return [what for what, found in checks.items() if not found]
+
+
+@pytest.fixture(scope='session')
+def uwb_msgs(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Build the test message package once per session; return its install prefix."""
+    missing = _missing_build_tools()
+    if missing:
+        pytest.skip(f'cannot build the test message package: {", ".join(missing)} missing '
+                    '(pip install -r requirements-test.txt; cmake, cc and c++ on PATH)')
+    ws = tmp_path_factory.mktemp('uwb_msgs_ws')
+    src = ws / 'src' / MSG_PACKAGE
+    (src / 'msg').mkdir(parents=True)
+    (src / 'package.xml').write_text(PACKAGE_XML)
+    (src / 'CMakeLists.txt').write_text(CMAKE_LISTS)
+    for name, text in MESSAGES.items():
+        (src / 'msg' / name).write_text(text)
+    env = dict(os.environ, AMENT_PREFIX_PATH=sys.prefix,
+               PATH=os.pathsep.join([str(Path(sys.executable).parent), os.environ['PATH']]))
+    proc = subprocess.run([str(Path(sys.executable).parent / 'colcon'), 'build',
+                           '--cmake-args', '-DBUILD_TESTING=OFF'], cwd=ws, env=env,
+                          capture_output=True, text=True, timeout=600)
+    logs = sorted((ws / 'log').glob(f'latest_build/{MSG_PACKAGE}/std*.log'))
+    detail = '\n'.join(p.read_text()[-3000:] for p in logs)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:] + detail
+    return ws / 'install' / MSG_PACKAGE
+
+
+def _site_packages(prefix: Path) -> Path:
+    return next(prefix.glob('lib/python*/site-packages'))
+
+
+def _import_messages(prefix: Path) -> ModuleType:
+    """Import the built package's ``msg`` module into this process (no sourced setup)."""
+    sys.path.insert(0, str(_site_packages(prefix)))
+    # Without LD_LIBRARY_PATH the loader finds the package's libraries only once loaded.
+    for library in LIBRARIES:
+        ctypes.CDLL(str(prefix / 'lib' / f'lib{MSG_PACKAGE}__rosidl_{library}.so'),
+                    mode=ctypes.RTLD_GLOBAL)
+    return importlib.import_module(f'{MSG_PACKAGE}.msg')
+
+
+def _sourced_environment(prefix: Path) -> dict[str, str]:
+    """The adapter's environment with the built package on its paths, as setup.bash does."""
+    env = node_environment(DOMAIN_ID)
+    for var, path in (('AMENT_PREFIX_PATH', prefix), ('PYTHONPATH', _site_packages(prefix)),
+                      ('LD_LIBRARY_PATH', prefix / 'lib')):
+        env[var] = os.pathsep.join(filter(None, [str(path), env.get(var)]))
+    return env
+
+
+@pytest.mark.ros
+def test_nodeframe_shaped_like_linktrack(
+        uwb_msgs: Path, driver: Driver, start_adapter: Callable[..., AdapterProcess]) -> None:
+    """A built message type like LinktrackNodeframe2: nodes[] with uint8 id and float32 dis."""
+    msgs = _import_messages(uwb_msgs)
+    adapter = start_adapter('ra_nodeframe', dict(
+        DEFAULTS, input_topic='nlink_linktrack_nodeframe2',
+        input_type=f'{MSG_PACKAGE}/msg/Nodeframe', array_field='nodes', id_field='id',
+        range_field='dis', ids=['3', '7'], names=['n3', 'n7']),
+        env=_sourced_environment(uwb_msgs))
+    driver.listen('range/n3', 'range/n7')
+    publisher = driver.node.create_publisher(msgs.Nodeframe, 'nlink_linktrack_nodeframe2', 10)
+    frame = msgs.Nodeframe(nodes=[msgs.Node(id=3, dis=4.5), msgs.Node(id=7, dis=math.inf),
+                                  msgs.Node(id=5, dis=1.0)])
+    frame.header.stamp = Time(sec=42, nanosec=7)
+    frame.header.frame_id = 'linktrack'
+    driver.publish_until(publisher, frame, lambda: bool(driver.ranges['range/n3']), adapter)
+    n3 = driver.ranges['range/n3'][0]
+    assert n3.range == 4.5
+    assert (n3.header.stamp.sec, n3.header.stamp.nanosec, n3.header.frame_id) == \
+        (42, 7, 'linktrack')
+    assert not driver.ranges['range/n7']                # +Inf from the driver: dropped
+    frame.nodes[1].dis = 2.25
+    driver.publish_until(publisher, frame, lambda: bool(driver.ranges['range/n7']), adapter)
+    assert driver.ranges['range/n7'][0].range == 2.25
+    assert driver.spin_until(lambda: int(driver.counts(adapter).get('unknown ids', 0)) >= 2,
+                             TIMEOUT)
+    assert int(driver.counts(adapter)['invalid ranges']) >= 1
+    assert adapter.stop() == 0, adapter.output()
