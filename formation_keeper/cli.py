@@ -108,13 +108,18 @@ def cmd_params(args: argparse.Namespace) -> int:
         except ImportError:
             print('(rclpy not importable: the node-only parameters are not listed)',
                   file=sys.stderr)
-    elif args.node == 'recorder':
-        try:  # the recorder's table lives in its node module, which needs rclpy
-            from formation_keeper.nodes.recorder import RECORDER_PARAMETERS
+    elif args.node in ('recorder', 'range_adapter'):
+        try:  # these tables live in their node modules, which need rclpy
+            if args.node == 'recorder':
+                from formation_keeper.nodes.recorder import RECORDER_PARAMETERS as specs
+            else:
+                from formation_keeper.nodes.range_adapter import (
+                    RANGE_ADAPTER_PARAMETERS as specs,
+                )
         except ImportError as exc:
             raise FormationKeeperError(
-                f'the recorder parameters need rclpy and its message packages: {exc}') from None
-        specs = RECORDER_PARAMETERS
+                f'the {args.node} parameters need rclpy and its message packages: '
+                f'{exc}') from None
     else:
         specs = NEIGHBOR_SIM_NODE_PARAMETERS
     print(parameter_table(specs))
@@ -225,7 +230,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
-    p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'recorder'))
+    p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'recorder',
+                                    'range_adapter'))
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')

@@ -13,7 +13,7 @@ README = (ROOT / 'README.md').read_text()
 
 def test_parameter_tables_are_generated_from_the_code() -> None:
     """Blocks between <!-- params:NODE --> markers equal `formation-keeper params NODE`."""
-    for node in ('supervisor', 'neighbor_sim', 'recorder'):
+    for node in ('supervisor', 'neighbor_sim', 'recorder', 'range_adapter'):
         proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'params', node],
                               capture_output=True, text=True, cwd=ROOT, timeout=60, check=True)
         block = re.search(rf'<!-- params:{node} -->\n(.*?)\n<!-- /params:{node} -->', README,
@@ -24,13 +24,15 @@ def test_parameter_tables_are_generated_from_the_code() -> None:
             f'`formation-keeper params {node}` between its markers')
 
 
-def test_recorder_parameters_are_documented() -> None:
-    """Every parameter the recorder declares has a row in the README."""
+def test_recorder_and_range_adapter_parameters_are_documented() -> None:
+    """Every parameter the recorder and the range adapter declare has a row in the README."""
+    from formation_keeper.nodes.range_adapter import RANGE_ADAPTER_PARAMETERS
     from formation_keeper.nodes.recorder import RECORDER_PARAMETERS
-    declared = {spec.name for spec in RECORDER_PARAMETERS}
-    assert declared
-    for name in declared:
-        assert f'| `{name}` |' in README, name
+    for specs in (RECORDER_PARAMETERS, RANGE_ADAPTER_PARAMETERS):
+        declared = {spec.name for spec in specs}
+        assert declared
+        for name in declared:
+            assert f'| `{name}` |' in README, name
 
 
 def test_cli_commands_are_documented() -> None:

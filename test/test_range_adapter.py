@@ -44,6 +44,7 @@ from sensor_msgs.msg import Range
 from visualization_msgs.msg import Marker, MarkerArray
 import yaml
 
+from formation_keeper.core.config import load_params_file
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.nodes import range_mapping
 from formation_keeper.nodes.range_adapter import _fields_of, RANGE_ADAPTER_PARAMETERS
@@ -56,6 +57,7 @@ from formation_keeper.nodes.range_mapping import (
 )
 
 DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RANGE_ADAPTER', (61, 64, 67))
+ROOT = Path(__file__).resolve().parents[1]
 NAMESPACE = f'/fk_ra_{os.getpid()}'
 TIMEOUT = 45.0
 DEFAULTS = {spec.name: spec.default for spec in RANGE_ADAPTER_PARAMETERS}
@@ -247,6 +249,84 @@ def test_real_message_tables_marker_array() -> None:
         RangeMapping.from_params(dict(
             DEFAULTS, input_type='visualization_msgs/msg/MarkerArray', array_field='markers',
             id_field='id', range_field='scale.w', ids=['1'], names=['a']), _fields_of)
+
+
+# The message shapes of four UWB drivers, transcribed from their .msg files as
+# get_fields_and_field_types() would give them, and the README's parameter sets for them
+# ("Connecting your UWB driver"). Only the mapping is tested: none of these drivers is here.
+DRIVER_TABLES: dict[str, dict[str, str]] = {
+    'nlink_parser/msg/LinktrackNodeframe2': {
+        'header': 'std_msgs/Header', 'unix_timestamp': 'int64', 'role': 'uint8',
+        'id': 'uint8', 'local_time': 'uint32', 'system_time': 'uint32', 'voltage': 'float',
+        'pos_3d': 'float[3]', 'eop_3d': 'float[3]', 'vel_3d': 'float[3]',
+        'angle_3d': 'float[3]', 'quaternion': 'float[4]', 'imu_gyro_3d': 'float[3]',
+        'imu_acc_3d': 'float[3]', 'nodes': 'sequence<nlink_parser/LinktrackNode2>'},
+    'nlink_parser/msg/LinktrackNode2': {'role': 'uint8', 'id': 'uint8', 'dis': 'float',
+                                        'fp_rssi': 'float', 'rx_rssi': 'float'},
+    'eliko_messages/msg/DistancesList': {
+        'header': 'std_msgs/Header',
+        'anchor_distances': 'sequence<eliko_messages/Distances>'},
+    'eliko_messages/msg/Distances': {'anchor_sn': 'string', 'tag_sn': 'string',
+                                     'distance': 'float'},
+    'dwm1001_ros/msg/UWBMeas': {'measurements': 'sequence<dwm1001_ros/Anchor>'},
+    'dwm1001_ros/msg/Anchor': {'id': 'string', 'location': 'geometry_msgs/Point',
+                               'dist': 'double'},
+    'geometry_msgs/msg/Point': {'x': 'double', 'y': 'double', 'z': 'double'},
+    'mrs_msgs/msg/RangeWithCovarianceIdentified': {
+        'id': 'uint64', 'range': 'sensor_msgs/Range', 'variance': 'double',
+        'power_a': 'double', 'power_b': 'double'},
+    'sensor_msgs/msg/Range': {'header': 'std_msgs/Header', 'radiation_type': 'uint8',
+                              'field_of_view': 'float', 'min_range': 'float',
+                              'max_range': 'float', 'range': 'float', 'variance': 'float'},
+    **{k: v for k, v in TABLES.items() if k.startswith(('std_msgs', 'builtin'))},
+}
+DRIVERS: dict[str, dict[str, Any]] = {
+    'nlink': {'input_type': 'nlink_parser/msg/LinktrackNodeframe2', 'array_field': 'nodes',
+              'id_field': 'id', 'range_field': 'dis', 'ids': ['1', '2', '3'],
+              'names': ['n1', 'n2', 'n3']},
+    'eliko': {'input_type': 'eliko_messages/msg/DistancesList',
+              'array_field': 'anchor_distances', 'id_field': 'anchor_sn',
+              'range_field': 'distance', 'range_scale': 0.01, 'filter_field': 'tag_sn',
+              'filter_value': '0A1B2C', 'ids': ['0F0001', '0F0002'], 'names': ['n1', 'n2']},
+    'dwm1001': {'input_type': 'dwm1001_ros/msg/UWBMeas', 'array_field': 'measurements',
+                'id_field': 'id', 'range_field': 'dist', 'ids': ['1151', '0C2A'],
+                'names': ['n1', 'n2']},
+    'mrs': {'input_type': 'mrs_msgs/msg/RangeWithCovarianceIdentified', 'id_field': 'id',
+            'range_field': 'range.range', 'variance_field': 'variance',
+            'stamp_field': 'range.header', 'ids': ['4', '5'], 'names': ['n1', 'n2']},
+}
+
+
+def _ns(**fields: Any) -> SimpleNamespace:
+    return SimpleNamespace(**fields)
+
+
+def test_driver_parameter_sets_map_their_message_shapes() -> None:
+    header = _ns(stamp=_ns(sec=5, nanosec=6), frame_id='uwb')
+    samples = {
+        'nlink': _ns(header=header, nodes=[_ns(id=2, dis=3.5), _ns(id=9, dis=1.0)]),
+        'eliko': _ns(header=header, anchor_distances=[
+            _ns(anchor_sn='0F0002', tag_sn='0A1B2C', distance=350.0),
+            _ns(anchor_sn='0F0001', tag_sn='0D0D0D', distance=100.0)]),
+        'dwm1001': _ns(measurements=[_ns(id='0C2A', dist=3.5)]),
+        'mrs': _ns(id=5, range=_ns(header=header, range=3.5), variance=0.04),
+    }
+    for driver, params in DRIVERS.items():
+        mapping = RangeMapping.from_params(dict(DEFAULTS, **params), DRIVER_TABLES.__getitem__)
+        out = mapping.readings(samples[driver])
+        assert [(r.name, r.range) for r in out.ranges] == [('n2', pytest.approx(3.5))], driver
+        assert mapping.stamp_of(samples[driver]) == (None if driver == 'dwm1001' else (5, 6))
+        assert out.ranges[0].variance == (0.04 if driver == 'mrs' else 0.0)
+    assert out.filtered == 0 and RangeMapping.from_params(
+        dict(DEFAULTS, **DRIVERS['eliko']), DRIVER_TABLES.__getitem__).readings(
+        samples['eliko']).filtered == 1                 # the other tag's range is left out
+
+
+def test_example_config_is_the_nlink_parameter_set() -> None:
+    example = load_params_file(ROOT / 'config' / 'range_adapter_nlink.yaml')['range_adapter']
+    assert set(example) <= set(DEFAULTS)
+    assert {k: example[k] for k in DRIVERS['nlink']} == DRIVERS['nlink']
+    RangeMapping.from_params(dict(DEFAULTS, **example), DRIVER_TABLES.__getitem__)
 
 
 def test_range_mapping_imports_no_ros() -> None:
