@@ -189,10 +189,11 @@ def test_readings_scale_map_and_count() -> None:
     assert mapping.readings(_frame()).entries == 0
     for bad in (math.nan, math.inf, -math.inf, -0.5):
         assert mapping.readings(_frame(_node(id=7, mm=bad))).invalid == 1
-    # A non-finite or negative variance becomes 0 (unknown); the range is still used.
-    weird = mapping.readings(_frame(_node(id=7, mm=10, quality=SimpleNamespace(
-        variance=math.nan))))
-    assert [(r.name, r.variance) for r in weird.ranges] == [('n7', 0.0)]
+    # A variance that is not finite, negative or beyond float32 becomes 0 (unknown).
+    for variance in (math.nan, -1.0, 1e50):     # 1e50 mm^2 = 1e44 m^2
+        weird = mapping.readings(_frame(_node(id=7, mm=10, quality=SimpleNamespace(
+            variance=variance))))
+        assert [(r.name, r.variance) for r in weird.ranges] == [('n7', 0.0)]
 
 
 def test_readings_never_raise_on_bad_data() -> None:

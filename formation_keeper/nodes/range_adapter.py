@@ -215,6 +215,14 @@ class RangeAdapter(Node):
     # ---- messages ------------------------------------------------------------------------
 
     def _on_message(self, msg: Any) -> None:
+        try:
+            self._adapt(msg)
+        except Exception as exc:  # noqa: BLE001 - bad data must not stop the node
+            self.counts.unreadable += 1
+            self.get_logger().error(f'cannot adapt a message: {exc!r}',
+                                    throttle_duration_sec=5.0)
+
+    def _adapt(self, msg: Any) -> None:
         readings = self.mapping.readings(msg)
         self.counts.add(readings)
         self._unknown_ids.update(readings.unknown_ids)

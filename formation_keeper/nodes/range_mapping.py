@@ -44,6 +44,8 @@ _SEQUENCE = re.compile(r'^sequence<(?P<inner>.+?)(?:,\s*\d+)?>$')
 _ARRAY = re.compile(r'^(?P<inner>.+)\[\d+\]$')
 _BOUNDED_STRING = re.compile(r'^(?P<inner>w?string)<\d+>$')
 _TOKEN = re.compile(r'^[A-Za-z_][A-Za-z0-9_]*$')
+#: Largest finite value of a float32 (Range.variance).
+FLOAT32_MAX = 3.4028234663852886e38
 #: Unknown ids listed by value in the diagnostics (the rest are only counted).
 MAX_LISTED_UNKNOWN_IDS = 10
 
@@ -314,8 +316,8 @@ class RangeMapping:
         if not (math.isfinite(value) and value >= 0.0):
             out.invalid += 1
             return
-        if not (math.isfinite(variance) and variance >= 0.0):
-            variance = 0.0      # unknown
+        if not 0.0 <= variance <= FLOAT32_MAX:      # NaN too; Range.variance is a float32
+            variance = 0.0                          # unknown
         out.ranges.append(Reading(name, value, variance))
 
 
