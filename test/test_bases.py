@@ -251,3 +251,21 @@ def test_baselines_drive_the_same_unicycle(controller: str) -> None:
 def test_scenario_config_defaults_are_the_paper_point() -> None:
     cfg = ScenarioConfig.from_params({'neighbor_positions': [0.0, 0.0, 6.0, 0.0, 3.0, 5.0]})
     assert Body.is_ideal(cfg)
+
+
+def test_odometry_recovers_from_an_estop_without_overshoot() -> None:
+    """An e-stop of 10 s: driven by odometry, no overshoot after the release, faster back."""
+    def estop(t: float, twist: tuple[float, float, float]) -> tuple[float, float, float]:
+        return (0.0, 0.0, 0.0) if 30.0 <= t < 40.0 else twist
+
+    figures = {}
+    for source in ('command', 'odom'):
+        f = _file(sup={'velocity_source': source})
+        res = simulate(f.scenario, f.supervisor, 70.0, seed=1, base_hook=estop)
+        after = res.t >= 40.0
+        at_release = float(res.range_error[after][0])
+        above = np.nonzero((res.range_error > 0.10) & after)[0]
+        figures[source] = (float(res.range_error[after].max()) / at_release,
+                           float(res.t[above[-1]]) - 40.0)
+    assert figures['odom'][0] < 1.01 < figures['command'][0], figures
+    assert figures['odom'][1] < 0.6 * figures['command'][1], figures

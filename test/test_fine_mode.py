@@ -48,11 +48,12 @@ def test_fine_mode_hands_back_on_a_manoeuvre() -> None:
 
 def test_gains_change_keeps_the_command_continuous() -> None:
     """Entering the fine mode changes u (eq. 27), never the command u_0 (eq. 11)."""
-    f = ScenarioFile.load(CONFIG)
+    f = ScenarioFile.load(CONFIG, {'supervisor': {'fine_noise_floor': 0.0}})
     sup = Supervisor(f.supervisor)
     res = simulate(dataclasses.replace(f.scenario, noise_std=0.0), f.supervisor, 40.0,
                    controller=sup)
-    assert sup.mode_changes == 1
+    # Down the ladder to the fine gains, one change per rung.
+    assert sup.mode_changes == 1 + f.supervisor.fine_ladder_steps and sup.fine_mode
     steps = np.linalg.norm(np.diff(res.velocity, axis=0), axis=1)
     # One control period at 50 Hz: the largest change of the command anywhere in the run.
     assert steps[200:].max() < 0.05

@@ -347,9 +347,10 @@ def test_clearing_reset_clears_every_counter() -> None:
     sup = Supervisor(f.supervisor)
     simulate(f.scenario, f.supervisor, 30.0, controller=sup)
     sup.update(1.0)                               # time went backwards
-    assert sup.time_resets == 1 and sup.mode_changes == 1 and sup.links[0].accepted > 0
+    changes = sup.mode_changes          # down the fine ladder: one per rung reached
+    assert sup.time_resets == 1 and changes >= 1 and sup.links[0].accepted > 0
     sup.reset()
-    assert (sup.time_resets, sup.mode_changes) == (1, 1)
+    assert (sup.time_resets, sup.mode_changes) == (1, changes)
     sup.reset(clear_counters=True)
     assert (sup.time_resets, sup.guard_brakes, sup.mode_changes) == (0, 0, 0)
     assert sup.links[0].accepted == 0 and not sup.fine_mode

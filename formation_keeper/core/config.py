@@ -105,6 +105,19 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'How long the offset estimate must stay inside fine_enter_radius.', 0.0, 1000.0),
     _spec('fine_filter_time', DOUBLE, 1.0, 's',
           'Time constant of the low-pass filter on the offset estimate.', 1e-3, 1000.0),
+    _spec('fine_ladder_steps', INTEGER, 2, '',
+          "Intermediate designs between the paper's gains and the fine ones (geometric in "
+          'lambda and lambda_0), walked down one by one on the way into the fine mode: a jump '
+          "to the slow gains leaves the approach's residual velocity to a slow loop. 0 = the "
+          'jump.', 0, 20),
+    _spec('fine_ladder_time', DOUBLE, 4.0, 's',
+          'How long the offset estimate must stay inside fine_enter_radius on each rung of '
+          'the fine ladder before the next.', 0.0, 1000.0),
+    _spec('fine_noise_floor', DOUBLE, 1e-4, 'm',
+          'The fine mode (and each rung of its ladder) is entered only while the predicted '
+          'noise (standard deviation) of the low-passed offset estimate is at least this: '
+          'slow gains buy noise rejection, worth nothing with noiseless ranges (about 0.6 mm '
+          'of range noise on the default triangle). 0 = always.', 0.0, 100.0),
     _spec('track_estimator_margin', DOUBLE, 0.0, '1/s',
           'lambda of the tracking mode (the station gain schedule, beyond the paper): fast '
           'gains that follow a formation that turns, stops or changes heading, used from '
@@ -443,6 +456,9 @@ class SupervisorConfig:
     fine_exit_radius: float = 0.6
     fine_hold_time: float = 2.0
     fine_filter_time: float = 1.0
+    fine_ladder_steps: int = 2
+    fine_ladder_time: float = 4.0
+    fine_noise_floor: float = 1e-4
     track_estimator_margin: float = 0.0
     track_convergence_rate: float = 0.05
     track_enter_radius: float = 1.0

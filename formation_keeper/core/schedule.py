@@ -118,8 +118,11 @@ class StationSchedule:
     low-passed slowly (``filter_time``) and fast (``manoeuvre_filter_time``).
 
     * coarse -> track: the slow offset has stayed below ``track_enter_radius`` for
-      ``track_hold_time`` without saturation (with no tracking gains: coarse -> fine below
-      ``enter_radius`` for ``hold_time``, the fine mode of the second session);
+      ``track_hold_time`` without saturation (with no tracking gains, the fine mode: coarse ->
+      the first rung of ``fine_ladder`` below ``enter_radius`` for ``hold_time``, then one rung
+      down each time it has stayed there another ``fine_ladder_time``, to ``fine``: a jump from
+      the paper's gains to the slow ones would leave the approach's residual velocity error to a
+      slow loop, a bump of several centimetres that takes tens of seconds to decay);
     * one rung down the ladder towards ``fine``: the slow offset has stayed inside half the
       drift limit (below) for ``calm_time`` times lambda_track / lambda of the rung times the
       manoeuvre memory (slower rungs wait longer, as their transients last longer): going down
@@ -160,7 +163,9 @@ class StationSchedule:
                  track_exit_radius: float = math.inf, track_hold_time: float = 0.0,
                  calm_time: float = 0.0, manoeuvre_filter_time: float = 0.2,
                  manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.07,
-                 ladder: Sequence[Gains] = (), drift_radius: float = math.inf) -> None:
+                 ladder: Sequence[Gains] = (), drift_radius: float = math.inf,
+                 fine_ladder: Sequence[Gains] = (), fine_ladder_time: float = 0.0,
+                 noise_floor: float = 0.0) -> None:
         if fine is None and track is None:
             raise ValueError('a station schedule needs fine or tracking gains')
         self.coarse = coarse
@@ -178,7 +183,12 @@ class StationSchedule:
         self.manoeuvre_sigmas = manoeuvre_sigmas
         self.manoeuvre_radius = manoeuvre_radius
         self.drift_radius = drift_radius
-        # The station rungs from fast to slow: track, the ladder, fine.
+        self.fine_ladder_time = fine_ladder_time
+        self.noise_floor = noise_floor
+        # The station rungs from fast to slow: track, the ladder, fine (the fine mode: its
+        # ladder from the paper's gains, then fine).
+        if track is None:
+            ladder = fine_ladder
         self._rungs: list[Gains] = [g for g in (track, *ladder, fine) if g is not None]
         self._modes = {'coarse': coarse, **({'track': track} if track is not None else {}),
                        **{f'ladder{i + 1}': g for i, g in enumerate(ladder)},
@@ -261,7 +271,7 @@ class StationSchedule:
                               self.track_hold_time):
                     return self._switch(0)
             elif self._held(t, distance <= self.enter_radius and not saturated,
-                            self.hold_time):
+                            self.hold_time) and self._noisy(noise):
                 return self._switch(0)
             return False
         if self.track is not None and rung == 0:
@@ -270,7 +280,12 @@ class StationSchedule:
         elif distance > self.exit_radius:
             return self._switch(0 if self.track is not None else -1)
         if self.track is None:
-            return False        # the fine mode: nothing else to decide (and nothing to pay)
+            # The fine mode: down its ladder when calm; nothing else to decide (or to pay).
+            if rung < len(self._rungs) - 1 and self._held(t, distance <= self.enter_radius,
+                                                          self.fine_ladder_time) \
+                    and self._noisy(noise):
+                return self._switch(rung + 1)
+            return False
         self._memory = 1.0 + (self._memory - 1.0) * math.exp(-h / self.MEMORY_TIME)
         if not t - self._noise_at < self.NOISE_PERIOD:
             self._noise_at = t
@@ -300,6 +315,18 @@ class StationSchedule:
             if self._held(t, distance <= 0.5 * drift, wait):
                 return self._switch(rung + 1)
         return False
+
+    def _noisy(self, noise: Callable[[float], float]) -> bool:
+        """
+        Whether the slow offset has noise worth slower gains: its predicted standard deviation
+        is at least ``noise_floor`` (or unknown). Slower gains trade bandwidth for noise; with
+        (almost) noiseless ranges there is nothing to trade for, and the paper's gains converge
+        faster (noise-adaptive bandwidth).
+        """
+        if self.noise_floor <= 0.0:
+            return True
+        variance = noise(self.filter_time)
+        return math.isnan(variance) or variance >= self.noise_floor ** 2
 
     def _manoeuvre(self, h: float) -> bool:
         """
@@ -353,25 +380,36 @@ def _fixed(config: SupervisorConfig, n_e: int) -> FixedGains:
     return FixedGains(Gains(n_e, config.estimator_margin, config.convergence_rate, h0))
 
 
+def _ladder(upper: Gains, lower: Gains, steps: int, n_e: int, h0: float) -> list[Gains]:
+    """``steps`` designs between ``upper`` and ``lower``, geometric in lambda and lambda_0."""
+    out = []
+    for i in range(1, steps + 1):
+        x = i / (steps + 1)
+        out.append(Gains(n_e, upper.margin * (lower.margin / upper.margin) ** x,
+                         upper.rate * (lower.rate / upper.rate) ** x, h0))
+    return out
+
+
 def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
     h0 = 1.0 / config.control_rate
+    coarse = Gains(n_e, config.estimator_margin, config.convergence_rate, h0)
     fine = (Gains(n_e, config.fine_estimator_margin, config.fine_convergence_rate, h0)
             if config.fine_estimator_margin > 0.0 else None)
     track = (Gains(n_e, config.track_estimator_margin, config.track_convergence_rate, h0)
              if config.track_estimator_margin > 0.0 else None)
     ladder: list[Gains] = []
-    if fine is not None and track is not None and config.track_ladder_steps > 0:
-        steps = config.track_ladder_steps
-        for i in range(1, steps + 1):
-            x = i / (steps + 1)
-            ladder.append(Gains(n_e, track.margin * (fine.margin / track.margin) ** x,
-                                track.rate * (fine.rate / track.rate) ** x, h0))
+    if fine is not None and track is not None:
+        ladder = _ladder(track, fine, config.track_ladder_steps, n_e, h0)
+    fine_ladder: list[Gains] = []
+    if fine is not None and track is None:
+        fine_ladder = _ladder(coarse, fine, config.fine_ladder_steps, n_e, h0)
     return StationSchedule(
-        Gains(n_e, config.estimator_margin, config.convergence_rate, h0), fine, track,
+        coarse, fine, track,
         config.fine_enter_radius, config.fine_exit_radius, config.fine_hold_time,
         config.fine_filter_time, config.track_enter_radius, config.track_exit_radius,
         config.track_hold_time, config.track_calm_time, config.manoeuvre_filter_time,
-        config.manoeuvre_sigmas, config.manoeuvre_radius, ladder, config.track_drift_radius)
+        config.manoeuvre_sigmas, config.manoeuvre_radius, ladder, config.track_drift_radius,
+        fine_ladder, config.fine_ladder_time, config.fine_noise_floor)
 
 
 # Gain schedules by name: each builds itself from a configuration and the dimension of e.

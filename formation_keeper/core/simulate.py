@@ -93,6 +93,8 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
              velocity_changes: Sequence[tuple[float, float, float]] = (),
              range_hook: Callable[[FloatArray, NDArray[np.int64], FloatArray], FloatArray]
              | None = None,
+             base_hook: Callable[[float, tuple[float, float, float]],
+                                 tuple[float, float, float]] | None = None,
              track_target: bool = False) -> SimResult:
     """
     Run one closed-loop scenario for ``duration`` s and return its :class:`SimResult`.
@@ -101,8 +103,10 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     truth, for baselines that cheat) replaces the supervisor. The neighbours follow the
     scenario's path (:class:`Truth`), or ``velocity_changes`` (``(start time, vx, vy)``:
     piecewise-constant velocities; not with a path). ``range_hook(times, links, y)`` may
-    rewrite the measured ranges (fault injection). ``track_target`` also records the
-    least-squares target (slower; for convergence-rate tests).
+    rewrite the measured ranges (fault injection); ``base_hook(t, twist)`` what the base does
+    with the command issued at ``t`` (an e-stop: zero; it implies the base model of the loop).
+    ``track_target`` also records the least-squares target (slower; for convergence-rate
+    tests).
     """
     rng = np.random.default_rng(scenario.seed if seed is None else seed)
     truth = Truth(scenario, velocity_changes)
@@ -113,7 +117,7 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     # Without one the loop below is the paper's point, integrated in closed form.
     drive = Drive(supervisor)
     body = None
-    if not (Body.is_ideal(scenario) and drive.ideal):
+    if base_hook is not None or not (Body.is_ideal(scenario) and drive.ideal):
         body = Body(scenario)
         if not isinstance(controller, Supervisor) and not drive.ideal:
             controller = DrivenController(controller, drive)
@@ -198,6 +202,8 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
         c0, c1 = velocity_now
         if body is not None:
             twist = cmd.base_twist()
+            if base_hook is not None:
+                twist = base_hook(t, twist)
         xs.append(x0x)
         ys.append(x0y)
         cmds.append(velocity_now)
