@@ -254,6 +254,12 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('range_bias', DOUBLE_ARRAY, [], 'm', 'Constant bias per link (empty = none).'),
     _spec('seed', INTEGER, 1, '', 'Seed of the noise generator (runs are deterministic).',
           0, 2**31 - 1),
+    _spec('transport_delay', DOUBLE, 0.0, 's',
+          'Headless simulate only (a live stack has its own): every range reaches the '
+          'supervisor, and every command the base, this long after it was sent.', 0.0, 1.0),
+    _spec('tick_jitter', DOUBLE, 0.0, 's',
+          'Headless simulate only: each control tick runs late by a uniform draw in '
+          '[0, tick_jitter] (an executor busy with other callbacks).', 0.0, 1.0),
     _spec('agent0_model', STRING, 'holonomic', '',
           'The body of agent 0: holonomic (moves at the commanded linear.x, linear.y) or '
           'unicycle (linear.x along its heading, turning at angular.z).'),
@@ -598,6 +604,8 @@ class ScenarioConfig:
     dropout_rate: float = 0.0
     range_bias: tuple[float, ...] = ()
     seed: int = 1
+    transport_delay: float = 0.0
+    tick_jitter: float = 0.0
     agent0_model: str = 'holonomic'
     base_time_constant: float = 0.0
     max_acceleration: float = 0.0

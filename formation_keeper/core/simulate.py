@@ -9,6 +9,7 @@ deterministic.
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, field
 import math
 from typing import Any, Callable, Sequence
@@ -80,6 +81,35 @@ def sample_schedule(n: int, rate: float, duration: float,
     return times[keep], links[keep].astype(np.int64)
 
 
+class _Wire:
+    """
+    The body behind a wire: a command takes effect ``delay`` s after it was sent (the
+    ``transport_delay`` of the scenario), and :meth:`advance` applies each in turn.
+    """
+
+    def __init__(self, body: Body, delay: float) -> None:
+        self.body = body
+        self.delay = delay
+        self.twist = (0.0, 0.0, 0.0)
+        self.pending: deque[tuple[float, tuple[float, float, float]]] = deque()
+
+    def advance(self, t: float) -> None:
+        """Move the body to ``t``, switching commands as they arrive."""
+        body, pending = self.body, self.pending
+        while pending and pending[0][0] <= t:
+            t_arrival, twist = pending.popleft()
+            body.advance(t_arrival, self.twist)
+            self.twist = twist
+        body.advance(t, self.twist)
+
+    def send(self, t: float, twist: tuple[float, float, float]) -> None:
+        """A command sent at ``t``."""
+        if self.delay > 0.0:
+            self.pending.append((t + self.delay, twist))
+        else:
+            self.twist = twist
+
+
 def noise_model(cfg: ScenarioConfig) -> NoiseModel:
     """The :class:`NoiseModel` a scenario describes."""
     return NoiseModel(cfg.noise_std, cfg.noise_bound, cfg.outlier_rate, cfg.outlier_min,
@@ -117,7 +147,9 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     # Without one the loop below is the paper's point, integrated in closed form.
     drive = Drive(supervisor)
     body = None
-    if base_hook is not None or not (Body.is_ideal(scenario) and drive.ideal):
+    delay, jitter = scenario.transport_delay, scenario.tick_jitter
+    if base_hook is not None or delay > 0.0 or jitter > 0.0 or \
+            not (Body.is_ideal(scenario) and drive.ideal):
         body = Body(scenario)
         if not isinstance(controller, Supervisor) and not drive.ideal:
             controller = DrivenController(controller, drive)
@@ -160,10 +192,16 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     update = controller.update
     hypot = math.hypot
     yaws: list[float] = []
-    twist = (0.0, 0.0, 0.0)
+    tick_times: list[float] = []
+    wire = _Wire(body, delay) if body is not None else None
+    arriving: deque[tuple[float, int, float]] = deque()   # ranges on the wire
+    lateness = (np.random.default_rng([scenario.seed if seed is None else seed, 13])
+                .uniform(0.0, jitter, ticks).tolist() if jitter > 0.0 else None)
     for tick in range(ticks):
         t = tick * dt
-        if body is None:
+        if lateness is not None:
+            t = max(t + lateness[tick], tick_times[-1] + 1e-6 if tick_times else 0.0)
+        if wire is None:
             # World velocity of agent 0 over the hold interval (its command frame is rotated).
             vx = r00 * c0 + r01 * c1
             vy = r10 * c0 + r11 * c1
@@ -179,20 +217,26 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
             x0x += vx * (t - t_hold)
             x0y += vy * (t - t_hold)
         else:
-            # The same, measured from the tag where the body is at each sample's time.
+            # The same, measured from the tag where the body is at each sample's time, and
+            # received transport_delay later.
             while j < n_samples and times_l[j] <= t:
                 off = offsets_l[j]
-                body.advance(times_l[j], twist)
+                wire.advance(times_l[j])
                 if off == off:
-                    px, py = body.tag_position()
+                    px, py = wire.body.tag_position()
                     xi, yi = sample_xy[j]
-                    add_range(links_l[j], times_l[j], hypot(xi - px, yi - py) + off)
+                    arriving.append((times_l[j] + delay, links_l[j],
+                                     hypot(xi - px, yi - py) + off))
                 j += 1
-            body.advance(t, twist)
-            x0x, x0y = body.tag_position()
-            yaws.append(body.psi)
+            wire.advance(t)
+            while arriving and arriving[0][0] <= t:
+                t_arrival, link, value = arriving.popleft()
+                add_range(link, t_arrival, value)
+            tick_times.append(t)
+            x0x, x0y = wire.body.tag_position()
+            yaws.append(wire.body.psi)
             if add_odometry is not None:
-                add_odometry(t, *body.odometry(odom_rng))
+                add_odometry(t, *wire.body.odometry(odom_rng))
         t_hold = t
         if keep_truth:
             truth.x0 = np.array([x0x, x0y])
@@ -200,10 +244,9 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
         cmd = update(t)
         velocity_now = cmd.velocity.tolist()
         c0, c1 = velocity_now
-        if body is not None:
+        if wire is not None:
             twist = cmd.base_twist()
-            if base_hook is not None:
-                twist = base_hook(t, twist)
+            wire.send(t, base_hook(t, twist) if base_hook is not None else twist)
         xs.append(x0x)
         ys.append(x0y)
         cmds.append(velocity_now)
@@ -218,12 +261,14 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     velocity = np.array(cmds, dtype=float).reshape(ticks, 2)
     g_hat = (np.array([g.ravel() for g in g_hats]) if sup is not None
              else np.full((ticks, 1), np.nan))
-    tgrid_all = np.arange(ticks, dtype=float) * dt
+    # The ticks' times: nominal, or as late as the jitter made them.
+    tgrid_all = np.array(tick_times) if lateness is not None else \
+        np.arange(ticks, dtype=float) * dt
     nbrs[:] = truth.neighbors_at(tgrid_all)
     rel = nbrs - agent0[:, None, :]
     ranges_true = np.linalg.norm(rel, axis=2)
     err: FloatArray = np.sqrt(np.sum((ranges_true - desired[None, :])**2, axis=1))
-    tgrid: FloatArray = np.arange(ticks, dtype=float) * dt
+    tgrid: FloatArray = tgrid_all
     gated = 0
     in_set = True
     if sup is not None:

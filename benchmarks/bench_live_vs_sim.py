@@ -1,0 +1,124 @@
+"""
+The live stack against the headless simulator on the same configuration and seeds.
+
+Usage: ``python benchmarks/bench_live_vs_sim.py [CONFIG] [--seeds 1 2 3 4 5] [--duration 60]
+[--transport-delay 0.003] [--tick-jitter 0.002] [--json FILE]``.
+
+For every seed (the ``neighbor_sim`` section's ``seed``, written into a copy of the file):
+
+* **live**: ``formation-keeper launch`` (simulator, supervisor and recorder as three processes
+  over DDS on this machine, real time), then ``analyze`` of its bag: convergence time and steady
+  RMS of the truth range-error norm (``metrics.json``; the supervisor's first tick is t = 0);
+* **headless**: ``simulate`` of the same file and seed for the same duration, once as the ideal
+  loop and once with the node's timing (``transport_delay``, ``tick_jitter``: a range reaches
+  the supervisor and a command the base that much late, ticks run up to that much late).
+
+It prints the three side by side, their medians and the ratio of the medians (the issue's target:
+live and headless within 25 %). The seeds give different noise realisations live and headless
+(the simulator node draws its samples step by step, the headless loop all at once), so a seed is
+a pairing of scenarios, not of noise: compare the medians.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+import subprocess
+import sys
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+import yaml
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from formation_keeper.analysis.report import analyze  # noqa: E402
+from formation_keeper.core.config import ScenarioFile  # noqa: E402
+from formation_keeper.core.simulate import simulate  # noqa: E402
+
+
+def _with_seed(config: Path, seed: int, folder: Path) -> Path:
+    """A copy of ``config`` whose neighbor_sim seed is ``seed``."""
+    data = yaml.safe_load(config.read_text())
+    for key, section in data.items():
+        if key.endswith('neighbor_sim'):
+            section['ros__parameters']['seed'] = seed
+    path = folder / f'seed{seed}.yaml'
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def _figures(metrics: dict[str, Any], duration: float) -> dict[str, float]:
+    conv = metrics['convergence_time_s']
+    return {'convergence_s': duration if conv is None else float(conv),
+            'steady_rms_m': float(metrics['steady_rms_range_error_m'])}
+
+
+def live(config: Path, duration: float, folder: Path) -> dict[str, float]:
+    """One live run of ``config``; its figures from the bag's truth."""
+    bag = folder / (config.stem + '_bag')
+    cmd = [sys.executable, '-m', 'formation_keeper', 'launch', str(config), '--duration',
+           str(duration), '--bag', str(bag)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 120)
+    if proc.returncode != 0:
+        raise RuntimeError(f'launch failed ({proc.returncode}): {proc.stderr[-2000:]}')
+    return _figures(analyze(bag, folder / (config.stem + '_analysis')), duration)
+
+
+def headless(config: Path, duration: float, delay: float, jitter: float) -> dict[str, float]:
+    """One headless run of ``config`` with the given timing model."""
+    f = ScenarioFile.load(config, {'neighbor_sim': {'transport_delay': delay,
+                                                    'tick_jitter': jitter}})
+    res = simulate(f.scenario, f.supervisor, duration)
+    return _figures(res.metrics, duration)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
+    parser.add_argument('config', nargs='?', default=str(ROOT / 'config' / 'default.yaml'))
+    parser.add_argument('--seeds', type=int, nargs='+', default=[1, 2, 3, 4, 5])
+    parser.add_argument('--duration', type=float, default=60.0)
+    parser.add_argument('--transport-delay', type=float, default=0.003,
+                        help='headless model of the node timing: range/command delay (s)')
+    parser.add_argument('--tick-jitter', type=float, default=0.002,
+                        help='headless model of the node timing: tick lateness (s)')
+    parser.add_argument('--json', default=None)
+    args = parser.parse_args()
+    rows = []
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        for seed in args.seeds:
+            config = _with_seed(Path(args.config), seed, folder)
+            row = {'seed': seed, 'live': live(config, args.duration, folder),
+                   'ideal': headless(config, args.duration, 0.0, 0.0),
+                   'timed': headless(config, args.duration, args.transport_delay,
+                                     args.tick_jitter)}
+            rows.append(row)
+            print(f'seed {seed}: ' + '  '.join(
+                f'{k} {row[k]["convergence_s"]:.2f} s / {100 * row[k]["steady_rms_m"]:.2f} cm'
+                for k in ('live', 'ideal', 'timed')), flush=True)
+    summary = {}
+    for kind in ('live', 'ideal', 'timed'):
+        summary[kind] = {key: float(np.median([r[kind][key] for r in rows]))
+                         for key in ('convergence_s', 'steady_rms_m')}
+    for kind in ('ideal', 'timed'):
+        summary[f'{kind}_over_live_convergence'] = (summary[kind]['convergence_s']
+                                                    / summary['live']['convergence_s'])
+    print('medians: ' + '  '.join(
+        f'{k} {summary[k]["convergence_s"]:.2f} s / {100 * summary[k]["steady_rms_m"]:.2f} cm'
+        for k in ('live', 'ideal', 'timed')))
+    print(f'headless / live convergence: ideal {summary["ideal_over_live_convergence"]:.2f}, '
+          f'timed {summary["timed_over_live_convergence"]:.2f} (target within 0.75-1.25); '
+          f'wall {time.perf_counter() - started:.0f} s')
+    if args.json:
+        Path(args.json).write_text(json.dumps({'rows': rows, 'summary': summary,
+                                               'options': vars(args)}, indent=1))
+
+
+if __name__ == '__main__':
+    main()
