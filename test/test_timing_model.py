@@ -39,8 +39,8 @@ def test_transport_delay_delays_ranges_and_commands() -> None:
     plain, plain_res = _run()
     late, late_res = _run(transport_delay=0.013)
     # Every range arrives 13 ms after it was taken, and at the first tick after that.
-    first = {link: t for link, t in reversed(plain.samples)}
-    first_late = {link: t for link, t in reversed(late.samples)}
+    first = dict(reversed(plain.samples))
+    first_late = dict(reversed(late.samples))
     for link in first:
         assert first_late[link] == pytest.approx(first[link] + 0.013)
     # The command of 0.5 s moves agent 0 from 0.513 s: 13 mm behind at every later tick.
