@@ -9,9 +9,13 @@ For every seed (the ``neighbor_sim`` section's ``seed``, written into a copy of 
 * **live**: ``formation-keeper launch`` (simulator, supervisor and recorder as three processes
   over DDS on this machine, real time), then ``analyze`` of its bag: convergence time and steady
   RMS of the truth range-error norm (``metrics.json``; the supervisor's first tick is t = 0);
-* **headless**: ``simulate`` of the same file and seed for the same duration, once as the ideal
-  loop and once with the node's timing (``transport_delay``, ``tick_jitter``: a range reaches
-  the supervisor and a command the base that much late, ticks run up to that much late).
+* **headless**: ``simulate`` of the same file and seed for the same duration: as the ideal
+  loop; with a fixed model of the node's timing (``--transport-delay``, ``--tick-jitter``: a
+  range reaches the supervisor and a command the base that much late, ticks run up to that much
+  late); and with the timing *measured in that live run* from its input log: the median delay
+  from a range's header stamp to its receipt by the supervisor, and the tick jitter whose model
+  (lateness uniform in [0, tick_jitter], independent per tick) has the spread of the measured
+  tick intervals.
 
 It prints the three side by side, their medians and the ratio of the medians (the issue's target:
 live and headless within 25 %). The seeds give different noise realisations live and headless
@@ -36,9 +40,13 @@ import yaml
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from formation_keeper.analysis.replay import _ticks_from_input_log, _topic  # noqa: E402
 from formation_keeper.analysis.report import analyze  # noqa: E402
+from formation_keeper.bag.reader import BagReader  # noqa: E402
 from formation_keeper.core.config import ScenarioFile  # noqa: E402
 from formation_keeper.core.simulate import simulate  # noqa: E402
+
+KINDS = ('live', 'ideal', 'timed', 'measured')
 
 
 def _with_seed(config: Path, seed: int, folder: Path) -> Path:
@@ -58,15 +66,27 @@ def _figures(metrics: dict[str, Any], duration: float) -> dict[str, float]:
             'steady_rms_m': float(metrics['steady_rms_range_error_m'])}
 
 
-def live(config: Path, duration: float, folder: Path) -> dict[str, float]:
-    """One live run of ``config``; its figures from the bag's truth."""
+def measured_timing(bag: Path) -> tuple[float, float]:
+    """``(transport_delay, tick_jitter)`` of a live run, from its supervisor input log."""
+    reader = BagReader(bag)
+    ticks = _ticks_from_input_log(reader, str(_topic(reader.topics, 'supervisor/inputs')))
+    delays = [t - stamp for tk in ticks for _, t, _, stamp in tk.samples if stamp > 0.0]
+    # Lateness uniform in [0, J], independent per tick, gives intervals of variance J^2 / 6.
+    # (A timer that falls a period behind skips it: lateness against the schedule would
+    # accumulate, the intervals do not.)
+    intervals = np.diff([tk.t for tk in ticks])
+    return float(np.median(delays)), float(np.sqrt(6.0) * np.std(intervals))
+
+
+def live(config: Path, duration: float, folder: Path) -> tuple[dict[str, float], Path]:
+    """One live run of ``config``; its figures from the bag's truth, and the bag."""
     bag = folder / (config.stem + '_bag')
     cmd = [sys.executable, '-m', 'formation_keeper', 'launch', str(config), '--duration',
            str(duration), '--bag', str(bag)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 120)
     if proc.returncode != 0:
         raise RuntimeError(f'launch failed ({proc.returncode}): {proc.stderr[-2000:]}')
-    return _figures(analyze(bag, folder / (config.stem + '_analysis')), duration)
+    return _figures(analyze(bag, folder / (config.stem + '_analysis')), duration), bag
 
 
 def headless(config: Path, duration: float, delay: float, jitter: float) -> dict[str, float]:
@@ -94,27 +114,32 @@ def main() -> None:
         folder = Path(tmp)
         for seed in args.seeds:
             config = _with_seed(Path(args.config), seed, folder)
-            row = {'seed': seed, 'live': live(config, args.duration, folder),
+            figures, bag = live(config, args.duration, folder)
+            delay, jitter = measured_timing(bag)
+            row = {'seed': seed, 'live': figures,
                    'ideal': headless(config, args.duration, 0.0, 0.0),
                    'timed': headless(config, args.duration, args.transport_delay,
-                                     args.tick_jitter)}
+                                     args.tick_jitter),
+                   'measured': headless(config, args.duration, delay, jitter),
+                   'measured_timing': {'transport_delay_s': delay, 'tick_jitter_s': jitter}}
             rows.append(row)
             print(f'seed {seed}: ' + '  '.join(
                 f'{k} {row[k]["convergence_s"]:.2f} s / {100 * row[k]["steady_rms_m"]:.2f} cm'
-                for k in ('live', 'ideal', 'timed')), flush=True)
-    summary = {}
-    for kind in ('live', 'ideal', 'timed'):
+                for k in KINDS) + f'  (measured delay {1e3 * delay:.1f} ms, jitter '
+                f'{1e3 * jitter:.1f} ms)', flush=True)
+    summary: dict[str, Any] = {}
+    for kind in KINDS:
         summary[kind] = {key: float(np.median([r[kind][key] for r in rows]))
                          for key in ('convergence_s', 'steady_rms_m')}
-    for kind in ('ideal', 'timed'):
+    for kind in KINDS[1:]:
         summary[f'{kind}_over_live_convergence'] = (summary[kind]['convergence_s']
                                                     / summary['live']['convergence_s'])
     print('medians: ' + '  '.join(
         f'{k} {summary[k]["convergence_s"]:.2f} s / {100 * summary[k]["steady_rms_m"]:.2f} cm'
-        for k in ('live', 'ideal', 'timed')))
-    print(f'headless / live convergence: ideal {summary["ideal_over_live_convergence"]:.2f}, '
-          f'timed {summary["timed_over_live_convergence"]:.2f} (target within 0.75-1.25); '
-          f'wall {time.perf_counter() - started:.0f} s')
+        for k in KINDS))
+    print('headless / live convergence: ' + ', '.join(
+        f'{k} {summary[f"{k}_over_live_convergence"]:.2f}' for k in KINDS[1:])
+        + f' (target within 0.75-1.25); wall {time.perf_counter() - started:.0f} s')
     if args.json:
         Path(args.json).write_text(json.dumps({'rows': rows, 'summary': summary,
                                                'options': vars(args)}, indent=1))
