@@ -159,6 +159,14 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
+    _spec('range_offsets', DOUBLE_ARRAY, [], 'm',
+          "Calibration, one per link in neighbor_names order: the link's constant bias (what "
+          'it reads at zero distance), subtracted first: range = (raw - offset) * scale; '
+          'min_range and max_range apply to the corrected range. Empty = none.'),
+    _spec('range_scales', DOUBLE_ARRAY, [], '',
+          'Calibration, one per link: true metres per metre read, applied after '
+          'range_offsets (1 / (1 + k) for a link that reads (1 + k) times the distance); '
+          'positive. Empty = none.'),
     _spec('stale_timeout', DOUBLE, 0.5, 's',
           'A link silent for longer stops the robot (zero command, integrators frozen) until '
           'it returns.', 0.01, 60.0),
@@ -462,6 +470,8 @@ class SupervisorConfig:
     control_rate: float = 50.0
     min_range: float = 0.05
     max_range: float = 200.0
+    range_offsets: tuple[float, ...] = ()
+    range_scales: tuple[float, ...] = ()
     stale_timeout: float = 0.5
     gate_enabled: bool = True
     gate_floor: float = 0.3
@@ -525,6 +535,7 @@ class SupervisorConfig:
             raise ConfigError('computation_time', 'must be non-negative')
         if v['min_range'] >= v['max_range']:
             raise ConfigError('max_range', f'must exceed min_range ({v["min_range"]} m)')
+        _check_calibration(v, len(names))
         for key, choices in (('base_type', BASE_TYPES), ('velocity_source', VELOCITY_SOURCES),
                              ('heading_source', HEADING_SOURCES)):
             _choice(key, v[key], choices)
@@ -536,6 +547,17 @@ class SupervisorConfig:
         # touching the singular set) need the geometry, which this leaf module does not know:
         # core.design.parameter_set_for makes them when the parameter set is built.
         return cls(**v)
+
+
+def _check_calibration(v: Mapping[str, Any], n: int) -> None:
+    """``range_offsets`` and ``range_scales``: one per link or none; scales positive."""
+    for key in ('range_offsets', 'range_scales'):
+        if v[key] and len(v[key]) != n:
+            raise ConfigError(key, f'expected {n} values (one per neighbour in neighbor_names, '
+                              f'in that order) or none, got {len(v[key])}')
+    for scale in v['range_scales']:
+        if scale <= 0.0:
+            raise ConfigError('range_scales', f'scales must be positive, got {scale}')
 
 
 def _check_tracking(v: Mapping[str, Any]) -> None:

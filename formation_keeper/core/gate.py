@@ -8,6 +8,10 @@ of its range; a sample whose residual against the prediction exceeds
     gate = gate_floor + gate_sigmas * scale + gate_rate * (time since the last accepted sample)
 
 is rejected and counted (``scale`` is a running mean absolute residual of accepted samples).
+A sample that comes with its noise (``sigma``, from ``sensor_msgs/Range.variance``) is not
+gated on a scale below it: ``max(scale, sigma)`` stands for ``scale`` (docs/algorithm.md
+Sec. 9.10), so a link whose driver reports a noisy spell is not cut off while the running scale
+catches up, and a link just (re)started, whose scale is still 0, is not gated at the floor.
 After ``reset_count`` consecutive rejections the tracker restarts at their median: a lasting
 jump is the truth, not an outlier. Rejected samples are simply not used: the last accepted value
 stays held, as for a dropout.
@@ -51,17 +55,18 @@ class RangeGate:
     resets: int = 0
     _rejected: list[float] = field(default_factory=list)
 
-    def width(self, t: float) -> float:
-        """Current gate half-width at time ``t``."""
+    def width(self, t: float, sigma: float = 0.0) -> float:
+        """Gate half-width at time ``t`` for a sample of reported noise ``sigma`` (0: none)."""
         age = max(t - self.last_time, 0.0) if math.isfinite(self.last_time) else 0.0
-        return self.floor + self.sigmas * self.scale + self.rate * age
+        return self.floor + self.sigmas * max(self.scale, sigma) + self.rate * age
 
-    def offer(self, t: float, y: float) -> float | None:
+    def offer(self, t: float, y: float, sigma: float = 0.0) -> float | None:
         """
         Offer a valid sample ``y`` at time ``t``; return the range to hold, or None if gated.
 
-        The value to hold is ``y`` itself when accepted, or the median of the rejected run when
-        the tracker restarts.
+        ``sigma`` is the sample's own noise standard deviation when its sender reports one (m;
+        0 = unknown): the floor of the residual scale for this sample. The value to hold is
+        ``y`` itself when accepted, or the median of the rejected run when the tracker restarts.
         """
         if not self.enabled or not math.isfinite(self.value):
             self._accept_fresh(t, y)
@@ -69,7 +74,7 @@ class RangeGate:
         dt = max(t - self.last_time, 0.0)
         predicted = self.value + self.velocity * dt
         residual = y - predicted
-        if abs(residual) <= self.width(t):
+        if abs(residual) <= self.width(t, sigma):
             self.value = predicted + ALPHA * residual
             if dt > 0.0:
                 self.period = dt if math.isnan(self.period) else \

@@ -6,6 +6,14 @@ Ranges arrive per link at their own times, some lost, some duplicated, some outl
 (:mod:`formation_keeper.core.gate`) and, if accepted, becomes the *held* range of that link:
 the zero-order hold between samples. :meth:`RangeLinks.error` turns the held ranges into the
 error ``e`` of eq. 7, differenced as in eq. 13 (n >= 3) or not (n = 2, eq. 17).
+
+Two things of a sample beyond its value (docs/algorithm.md Sec. 9.10): the link's calibration,
+``range = (raw - offset) * scale`` (``range_offsets``, ``range_scales``), applied first, so the
+bounds, the gate and the hold all see corrected ranges; and the noise variance its sender
+reports (``sensor_msgs/Range.variance``, m^2 of the raw range; 0 = unknown), whose standard
+deviation, corrected by the scale, floors the gate's residual scale for that sample and the
+link's noise in :meth:`RangeLinks.error_covariance`. A negative or non-finite variance is bad
+data: counted (``bad_variance``) and taken as unknown.
 """
 
 from __future__ import annotations
@@ -40,24 +48,35 @@ class LinkStats:
     last_stamp: float = 0.0
     stamp_run: int = 0
     held: float = math.nan
+    bad_variance: int = 0
+    sigma: float = 0.0        # reported noise (m) of the held sample, 0 = unknown
 
 
 class RangeLinks:
     """
     The ``n`` range links of agent 0: validity, order, gate, hold, and the error they give.
 
-    ``min_range`` and ``max_range`` bound a valid sample; ``desired`` are the distances ``d_i``
-    of eq. 5; ``gates`` one :class:`~formation_keeper.core.gate.RangeGate` per link.
+    ``min_range`` and ``max_range`` bound a valid (corrected) sample; ``desired`` are the
+    distances ``d_i`` of eq. 5; ``gates`` one :class:`~formation_keeper.core.gate.RangeGate` per
+    link; ``offsets`` and ``scales`` the calibration per link (empty: none).
     """
 
     def __init__(self, desired: Sequence[float], min_range: float, max_range: float,
-                 gates: Sequence[RangeGate]) -> None:
+                 gates: Sequence[RangeGate], offsets: Sequence[float] = (),
+                 scales: Sequence[float] = ()) -> None:
         self.n = len(desired)
         self.min_range = min_range
         self.max_range = max_range
         self.gates = list(gates)
         self._desired_sq = [d * d for d in desired]
         self.stats = [LinkStats() for _ in range(self.n)]
+        # None: the raw ranges as they are (bit for bit what they were before calibration).
+        self._calibration = (list(offsets) or [0.0] * self.n, list(scales) or [1.0] * self.n) \
+            if offsets or scales else None
+
+    def set_desired(self, desired: Sequence[float]) -> None:
+        """New desired distances ``d_i`` (a reshaping while running, Sec. 9.10)."""
+        self._desired_sq = [d * d for d in desired]
 
     def reset(self, clear_counters: bool = False) -> None:
         """Forget the held ranges, times and tracks; the counters survive unless asked."""
@@ -68,18 +87,29 @@ class RangeLinks:
                 s.last_time = -math.inf
                 s.last_stamp = 0.0
                 s.held = math.nan
+                s.sigma = 0.0
         for g in self.gates:
             g.reset()
 
-    def offer(self, link: int, t: float, value: float, stamp: float = 0.0) -> Verdict:
+    def offer(self, link: int, t: float, value: float, stamp: float = 0.0,
+              variance: float = 0.0) -> Verdict:
         """
         Offer one range sample of ``link`` taken at time ``t``; return its verdict.
 
         ``stamp`` is the sender's own time of the sample (a message header), 0 if unknown: a
         sample whose stamp is not newer than the link's last is a duplicate or a late resend.
+        ``variance`` is its noise variance as the sender reports it (m^2, 0 = unknown; negative
+        or not finite: counted as bad and taken as unknown).
         """
         stats = self.stats[link]
         stats.received += 1
+        if variance != 0.0 and not 0.0 < variance < math.inf:
+            stats.bad_variance += 1
+            variance = 0.0
+        if self._calibration is not None:
+            offsets, scales = self._calibration
+            value = (value - offsets[link]) * scales[link]
+            variance *= scales[link] * scales[link]
         if stamp > 0.0:
             if stamp <= stats.last_stamp and stats.stamp_run < STAMP_RESTART_COUNT:
                 stats.stamp_run += 1
@@ -95,13 +125,15 @@ class RangeLinks:
         if t < stats.last_time:
             stats.out_of_order += 1
             return Verdict.OUT_OF_ORDER
-        held = self.gates[link].offer(t, value)
+        sigma = math.sqrt(variance)
+        held = self.gates[link].offer(t, value, sigma)
         if held is None:
             stats.gated += 1
             return Verdict.GATED
         stats.accepted += 1
         stats.last_time = t
         stats.held = held
+        stats.sigma = sigma
         return Verdict.ACCEPTED
 
     def complete(self) -> bool:
@@ -123,15 +155,17 @@ class RangeLinks:
 
         ``e_i = y_i^2 - d_i^2`` has noise ``2 y_i eps_i``; each link's noise standard deviation
         ``sigma_i`` is its gate's running mean absolute residual (about sigma for Gaussian
-        noise: ``test_gate_scale_estimates_the_range_noise``). Differencing against the last
-        link adds its variance to every entry. None until every gate has a residual scale
-        (always with the gates off: the station schedule then learns the noise alone).
+        noise: ``test_gate_scale_estimates_the_range_noise``), or the noise its sender reports
+        for the held sample if that is larger (Sec. 9.10). Differencing against the last link
+        adds its variance to every entry. None until every link has a noise figure and a sample
+        period (always with the gates off: the station schedule then learns the noise alone).
         """
         var = []
         for s, g in zip(self.stats, self.gates):
-            if not (g.period > 0.0 and g.scale > 0.0):
+            sigma = max(g.scale, s.sigma)
+            if not (g.period > 0.0 and sigma > 0.0):
                 return None     # no residual yet, or the tracker just restarted
-            var.append(4.0 * (g.scale * s.held) ** 2)
+            var.append(4.0 * (sigma * s.held) ** 2)
         if len(var) == 2:
             return np.diag(var)
         return np.diag(var[:-1]) + var[-1]

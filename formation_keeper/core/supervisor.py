@@ -103,7 +103,8 @@ class Supervisor:
         self.intake = RangeLinks(
             config.desired_distances, config.min_range, config.max_range,
             [RangeGate(config.gate_floor, config.gate_sigmas, config.gate_rate,
-                       config.gate_reset_count, config.gate_enabled) for _ in range(self.n)])
+                       config.gate_reset_count, config.gate_enabled) for _ in range(self.n)],
+            config.range_offsets, config.range_scales)
         self.schedule = schedule_for(config, self.n_e)
         self.monitor = Monitor(self.n_e, config.convergence_rate)
         self.logic = DwellTimeSwitching(self.pset, config.dwell_time, config.computation_time,
@@ -224,15 +225,17 @@ class Supervisor:
         return math.nan if gains is None else dwell_time_bound_of(self.pset, gains)
 
     # ----------------------------------------------------------------------------- input
-    def add_range(self, link: int, t: float, value: float, stamp: float = 0.0) -> Verdict:
+    def add_range(self, link: int, t: float, value: float, stamp: float = 0.0,
+                  variance: float = 0.0) -> Verdict:
         """
         Offer one range sample of ``link`` taken at time ``t``; return its verdict.
 
         ``stamp`` is the sender's own time of the sample (a message header), 0 if unknown: a
         sample whose stamp is not newer than the link's last is a duplicate or a late resend.
+        ``variance`` is the noise variance its sender reports (m^2, 0 = unknown).
         See :meth:`RangeLinks.offer <formation_keeper.core.links.RangeLinks.offer>`.
         """
-        return self.intake.offer(link, t, value, stamp)
+        return self.intake.offer(link, t, value, stamp, variance)
 
     def add_odometry(self, t: float, yaw: float, vx: float, vy: float, wz: float) -> Verdict:
         """
