@@ -20,11 +20,16 @@ Each piece has its own module and its own job (``docs/algorithm.md`` Secs. 3, 6 
 :meth:`Supervisor.update` runs one control tick: time check, start-up, stale links and resume,
 then one exact step of E, C, the integrator and M with ``e`` held, the limiter, S, the new
 ``e`` and the schedule. The command is the integrator state ``u_0`` (eq. 11).
+
+Run-time control (``docs/algorithm.md`` Sec. 9.10): :meth:`Supervisor.set_enabled` stops the
+robot by request (status ``disabled``: zero, integrators frozen, resumed as after a stale
+spell), :meth:`Supervisor.restart` starts from scratch, :meth:`Supervisor.reshape` takes a new
+shape (desired distances, nominal positions) without a reset.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 import math
 
 import numpy as np
@@ -32,7 +37,7 @@ from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.controller import CertaintyEquivalenceController
-from formation_keeper.core.design import dwell_time_bound_of, parameter_set_for
+from formation_keeper.core.design import carry_estimate, dwell_time_bound_of, parameter_set_for
 from formation_keeper.core.discretisation import (
     Gains,
     ROW_E,
@@ -82,6 +87,9 @@ class SupervisorState:
     odom_age: float = math.nan
     heading: float = 0.0
     twist: tuple[float, float, float] = ZERO_TWIST
+    enabled: bool = True
+    restarts: int = 0
+    reshapes: int = 0
 
 
 class Supervisor:
@@ -113,6 +121,10 @@ class Supervisor:
                                       config.saturation_guard_factor, config.max_acceleration)
         self.drive = Drive(config)
         self.time_resets = 0
+        # Run-time control (Sec. 9.10): requests, not states, so reset() keeps them.
+        self.enabled = True
+        self.restarts = 0
+        self.reshapes = 0
         self.reset()
 
     # ----------------------------------------------------------------------------- state
@@ -142,6 +154,8 @@ class Supervisor:
         self._status = Status.WAITING
         if clear_counters:
             self.time_resets = 0
+            self.restarts = 0
+            self.reshapes = 0
         self.intake.reset(clear_counters)
 
     @property
@@ -246,6 +260,59 @@ class Supervisor:
         """
         return self.drive.add_odometry(t, yaw, vx, vy, wz)
 
+    # --------------------------------------------------------------- run-time control
+    def set_enabled(self, enabled: bool) -> None:
+        """
+        Enable or disable control by request (``~/enable``, a lifecycle node's activation).
+
+        Disabled, every tick commands zero with status ``disabled`` and integrates nothing,
+        like a stale spell (Sec. 9.8); samples are still taken in. Enabled again, control
+        resumes as after a stale spell: ``Z_1 b`` is shifted by the jump of ``e`` and the
+        command returns to the kept ``u_0`` (docs/algorithm.md Sec. 9.10).
+        """
+        self.enabled = bool(enabled)
+
+    def restart(self) -> None:
+        """Start from scratch by request (``~/reset``): :meth:`reset`, counters kept."""
+        self.restarts += 1
+        self.reset()
+
+    def reshape(self, config: SupervisorConfig, pset: ParameterSet | None = None) -> None:
+        """
+        Take a new shape while running: ``config`` differs only in the desired distances and
+        the nominal neighbour positions; ``pset`` is its P if already built.
+
+        No reset (docs/algorithm.md Sec. 9.10): the links hold their ranges, so ``e`` jumps by
+        the change of ``d_i^2`` (eq. 7), and ``Z_1 b`` is shifted by that jump as after a
+        stale spell: the estimator error ``R = Z_1 + G Z_2 - Q`` does not change, and the
+        controller sees the offset to the new place. ``Ĝ`` is carried over to the new P
+        (:func:`~formation_keeper.core.design.carry_estimate`), the monitor, the dwell timer
+        and the gains continue.
+        """
+        if replace(config, desired_distances=self.config.desired_distances,
+                   nominal_neighbor_positions=self.config.nominal_neighbor_positions
+                   ) != self.config:
+            raise ValueError('reshape() changes only desired_distances and '
+                             'nominal_neighbor_positions')
+        pset = parameter_set_for(config) if pset is None else pset
+        old = self.logic
+        g_hat = carry_estimate(old.g_hat, self.pset, pset)
+        logic = DwellTimeSwitching(pset, config.dwell_time, config.computation_time,
+                                   config.switch_hysteresis)
+        logic.tau, logic.switches, logic.decisions = old.tau, old.switches, old.decisions
+        logic.g_hat = g_hat
+        logic.g_pinv = old.g_pinv if g_hat is old.g_hat else np.linalg.pinv(g_hat)
+        self.logic = logic
+        self.config = config
+        self.desired = np.array(config.desired_distances)
+        self.pset = pset
+        self.intake.set_desired(config.desired_distances)
+        if self._started:
+            e_before = self._e
+            self._e = self.intake.error()
+            self.estimator.shift_readout(self._z1, self._e - e_before)
+        self.reshapes += 1
+
     # ------------------------------------------------------------------------------ step
     def _integrate(self, h: float) -> bool:
         """Advance E, C, the integrator and M by ``h`` with ``e`` held; return saturation."""
@@ -300,7 +367,8 @@ class Supervisor:
         link has delivered (and on the tick that starts the estimator), ``stale`` (zero,
         integrators frozen) when a link, or the odometry the base needs, is older than
         ``stale_timeout`` (or has never arrived), ``time_reset`` after time went backwards,
-        else ``ok``.
+        ``disabled`` (zero, integrators frozen) while disabled by :meth:`set_enabled`, else
+        ``ok``.
         """
         if ranges is not None:
             for i, y in enumerate(ranges):
@@ -312,6 +380,10 @@ class Supervisor:
             self._t_prev = t
             self._status = Status.TIME_RESET
             return self._zero(t, Status.TIME_RESET)
+        if not self.enabled:
+            self._t_prev = t
+            self._status = Status.DISABLED
+            return self._zero(t, Status.DISABLED)
         if not self._started:
             return self._start(t)
         if self.intake.stale(t, self.config.stale_timeout) or \
@@ -319,7 +391,7 @@ class Supervisor:
             self._t_prev = t
             self._status = Status.STALE
             return self._zero(t, Status.STALE)
-        if self._status == Status.STALE:
+        if self._status in (Status.STALE, Status.DISABLED):
             self._resume()
         h = t - self._t_prev
         event: SwitchEvent | None = None
@@ -376,7 +448,7 @@ class Supervisor:
 
     def _resume(self) -> None:
         """
-        After a stale spell: shift ``Z_1 b`` by the jump of ``e``.
+        After a stale or disabled spell: shift ``Z_1 b`` by the jump of ``e``.
 
         The robot stood still while the formation moved on, which the frozen estimator did not
         see; so that ``R = Z_1 + G Z_2 - Q`` is what it was before the outage instead of
@@ -426,4 +498,5 @@ class Supervisor:
             odom_age=self.drive.odom_age(t) if self.drive.needs_odom else math.nan,
             heading=self.drive.heading,
             twist=(float(self._u0[0]), float(self._u0[1]), 0.0) if self.drive.ideal
-            else self._twist)
+            else self._twist,
+            enabled=self.enabled, restarts=self.restarts, reshapes=self.reshapes)

@@ -2,8 +2,8 @@
 The types every controller and every consumer of one share: a leaf module (no package imports).
 
 * :class:`Status` — the status of a control tick, one enum for the core, the nodes, the input
-  log, ``replay`` and the baselines (docs/algorithm.md Secs. 9.7-9.8: waiting, running, stale,
-  time reset);
+  log, ``replay`` and the baselines (docs/algorithm.md Secs. 9.7-9.8 and 9.10: waiting, running,
+  stale, time reset, disabled);
 * :class:`Verdict` — what became of one range sample;
 * :class:`Command` — the output of one control tick;
 * :class:`Controller` — what the simulator and the tools need of a controller (the supervisor
@@ -32,6 +32,7 @@ class Status(StrEnum):
     OK = 'ok'                  # control running
     STALE = 'stale'            # a link is older than stale_timeout: zero, integrators frozen
     TIME_RESET = 'time_reset'  # time went backwards: state reset
+    DISABLED = 'disabled'      # stopped by request (~/enable, lifecycle): zero, frozen
 
     @property
     def code(self) -> int:
@@ -50,7 +51,7 @@ class Status(StrEnum):
 
 
 _STATUS_CODES: dict[str, int] = {Status.WAITING: 0, Status.OK: 1, Status.STALE: 2,
-                                 Status.TIME_RESET: 3}
+                                 Status.TIME_RESET: 3, Status.DISABLED: 4}
 _STATUS_BY_CODE: dict[int, str] = {v: Status(k) for k, v in _STATUS_CODES.items()}
 
 
