@@ -11,8 +11,10 @@ commanded. A bag without an input log (a field bag of range drivers only) is rep
 ``range/<name>`` topics with receive times as sample times and ticks at ``control_rate``.
 
 The input log's layout and codec are :mod:`formation_keeper.core.inputlog`, which the node
-imports too. A log that does not start at tick 0 (the recorder joined late) cannot reproduce
-the commands: the replay says so instead of comparing.
+imports too. It carries the samples' variances and the run-time events (enable, reset,
+reshape; docs/algorithm.md Sec. 9.10), which the replay applies at the same place among the
+samples. A log that does not start at tick 0 (the recorder joined late) cannot reproduce the
+commands: the replay says so instead of comparing.
 """
 
 from __future__ import annotations
@@ -33,7 +35,7 @@ from formation_keeper.core.config import (
     SupervisorConfig,
 )
 from formation_keeper.core.errors import FormationKeeperError
-from formation_keeper.core.inputlog import decode_inputs, Tick
+from formation_keeper.core.inputlog import decode_inputs, ENABLE, Event, RESET, RESHAPE, Tick
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.supervisor import Supervisor
 from formation_keeper.core.types import Status, Verdict
@@ -156,6 +158,7 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
         ticks = _ticks_from_ranges(reader, cfg)
         source = 'range_topics'
     sup = Supervisor(cfg)
+    events = {ENABLE: 0, RESET: 0, RESHAPE: 0}
     n_ticks = len(ticks)
     vel = np.zeros((n_ticks, 2))
     rec = np.array([tk.velocity for tk in ticks], dtype=float)
@@ -167,11 +170,12 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
     switches: list[float] = []
     verdicts: list[tuple[int, float, float, str]] = []
     for i, tk in enumerate(ticks):
-        for link, ts, y, stamp in tk.samples:
-            if 0 <= link < cfg.n:
-                verdicts.append((link, ts, y, sup.add_range(link, ts, y, stamp)))
-        for odom in tk.odometry:
-            sup.add_odometry(*odom)
+        feed = _TickFeed(sup, tk, verdicts)
+        for event in tk.events:
+            feed.offer_until(event.samples_before, event.odometry_before)
+            apply_event(sup, event, params)
+            events[event.kind] += 1
+        feed.offer_until(len(tk.samples), len(tk.odometry))
         cmd = sup.update(tk.t)
         snap = sup.snapshot()
         vel[i] = cmd.velocity
@@ -188,7 +192,8 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
                                'ticks': n_ticks, 'switches': len(switches),
                                'samples': len(verdicts),
                                'gated': sum(1 for v in verdicts if v[3] == Verdict.GATED),
-                               'invalid': sum(1 for v in verdicts if v[3] == Verdict.INVALID)}
+                               'invalid': sum(1 for v in verdicts if v[3] == Verdict.INVALID),
+                               'events': events}
     if recorded is not None and n_ticks and ticks[0].tick != 0:
         summary['reproducible'] = False
         summary['first_tick'] = ticks[0].tick
@@ -202,6 +207,55 @@ def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResu
         summary['reproduced'] = bool(diff <= REPRODUCTION_TOLERANCE)
     return ReplayResult(t, vel, recorded, status, g_hat, mon, e, e_hat, switches, verdicts,
                         source, summary, sup.pset)
+
+
+class _TickFeed:
+    """Offers one record's samples and odometry to the supervisor, in order, up to a place."""
+
+    def __init__(self, sup: Supervisor, tick: Tick,
+                 verdicts: list[tuple[int, float, float, str]]) -> None:
+        self.sup = sup
+        self.tick = tick
+        self.variances = tick.variances or (0.0,) * len(tick.samples)
+        self.verdicts = verdicts
+        self.samples = 0
+        self.odometry = 0
+
+    def offer_until(self, samples: int, odometry: int) -> None:
+        """Offer the samples before index ``samples`` and odometry before ``odometry``."""
+        sup, tk = self.sup, self.tick
+        for j in range(self.samples, samples):
+            link, ts, y, stamp = tk.samples[j]
+            if 0 <= link < sup.n:
+                self.verdicts.append((link, ts, y,
+                                      sup.add_range(link, ts, y, stamp, self.variances[j])))
+        for odom in tk.odometry[self.odometry:odometry]:
+            sup.add_odometry(*odom)
+        self.samples = max(self.samples, samples)
+        self.odometry = max(self.odometry, odometry)
+
+
+def apply_event(sup: Supervisor, event: Event, params: dict[str, Any]) -> None:
+    """
+    Apply one run-time event of the input log to ``sup`` as the node did.
+
+    A reshape's configuration is validated from ``params`` (the replay's parameters) with the
+    event's distances and positions, as the node validated its own; P is built again, which
+    gives the node's P (its construction is deterministic).
+    """
+    if event.kind == ENABLE:
+        sup.set_enabled(bool(event.args and event.args[0] != 0.0))
+    elif event.kind == RESET:
+        sup.restart()
+    elif event.kind == RESHAPE:
+        n = sup.n
+        if len(event.args) != 3 * n:
+            raise FormationKeeperError(f'a reshape event of the input log holds '
+                                       f'{len(event.args)} values, not {3 * n}')
+        shape = {'desired_distances': list(event.args[:n]),
+                 'nominal_neighbor_positions': list(event.args[n:])}
+        sup.reshape(SupervisorConfig.from_params(
+            {**{k: v for k, v in params.items() if k in _SUPERVISOR_KEYS}, **shape}))
 
 
 def write_replay(result: ReplayResult, out: str | Path) -> list[Path]:
