@@ -83,6 +83,22 @@ class Spinner:
         """Spin for ``seconds``."""
         self.spin_until(lambda: False, seconds)
 
+    def call_service(self, node: Any, srv_type: Any, name: str, request: Any,
+                     timeout: float) -> Any:
+        """
+        Call service ``name`` from ``node`` once it is there and return its response.
+
+        Fails after ``timeout`` s, for the service to appear and again for the answer.
+        """
+        client = node.create_client(srv_type, name)
+        try:
+            assert self.spin_until(client.service_is_ready, timeout), f'no service {name}'
+            future = client.call_async(request)
+            assert self.spin_until(future.done, timeout), f'{name} did not answer'
+            return future.result()
+        finally:
+            node.destroy_client(client)
+
 
 def private_context(domain: int) -> Iterator[Any]:
     """Yield a private rclpy Context on ``domain`` with localhost discovery; shut it down."""

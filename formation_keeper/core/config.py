@@ -54,10 +54,13 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('neighbor_names', STRING_ARRAY, ['n1', 'n2', 'n3'], '',
           'Neighbour names; ranges arrive on range/<name>. At least two.'),
     _spec('desired_distances', DOUBLE_ARRAY, [], 'm',
-          'Desired distance d_i to each neighbour, in neighbor_names order (eq. 5).'),
+          'Desired distance d_i to each neighbour, in neighbor_names order (eq. 5). May be set '
+          'while running: agent 0 moves to its new place (docs/algorithm.md Sec. 9.10).',
+          read_only=False),
     _spec('nominal_neighbor_positions', DOUBLE_ARRAY, [], 'm',
           'Neighbour positions in the formation frame, flat [x1, y1, x2, y2, ...]: the shape '
-          'agent 0 believes in (only differences matter).'),
+          'agent 0 believes in (only differences matter). May be set while running, with '
+          'desired_distances (docs/algorithm.md Sec. 9.10).', read_only=False),
     _spec('nominal_heading', DOUBLE, 0.0, 'rad',
           "Best guess of the heading of agent 0's command frame relative to the formation "
           'frame.', -2 * math.pi, 2 * math.pi),

@@ -21,7 +21,7 @@ from numpy.typing import NDArray
 
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.discretisation import Gains
-from formation_keeper.core.geometry import nominal_geometry, rotation
+from formation_keeper.core.geometry import nominal_geometry, NominalGeometry, rotation
 from formation_keeper.core.linear import B, C
 from formation_keeper.core.parameter_set import build_parameter_set, dwell_time_bound, ParameterSet
 
@@ -33,10 +33,21 @@ DWELL_SCAN_HORIZON = (120.0, 72.0)   # s: max(120, 72 / lambda)
 DWELL_SCAN_STEP = (0.05, 0.03)       # s: max(0.05, 0.03 / lambda)
 
 
+def shape_geometry(config: SupervisorConfig) -> NominalGeometry:
+    """
+    The nominal geometry of ``config``: the checks of the shape, without P (microseconds).
+
+    Raises ConfigError for co-linear nominal neighbours and n = 2 circles that do not meet;
+    what is left to :func:`parameter_set_for` is the cover (a ``geometry_tolerance`` too large
+    for the shape's ``sigma_min``, the explicit balls).
+    """
+    return nominal_geometry(np.array(config.nominal_neighbor_positions),
+                            np.array(config.desired_distances), config.target_side)
+
+
 def parameter_set_for(config: SupervisorConfig) -> ParameterSet:
     """The parameter set P of ``config`` (raises ConfigError naming the parameter at fault)."""
-    geometry = nominal_geometry(np.array(config.nominal_neighbor_positions),
-                                np.array(config.desired_distances), config.target_side)
+    geometry = shape_geometry(config)
     return build_parameter_set(
         geometry, nominal_heading=config.nominal_heading,
         heading_uncertainty=config.heading_uncertainty,

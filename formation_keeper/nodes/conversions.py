@@ -11,7 +11,10 @@ Conventions (REP 103, REP 105, REP 117):
   by the core in any case.
 * Range has no radio type. Our UWB ranges carry ``radiation_type = ULTRASOUND`` (0, the default
   value) by convention; consumers must not infer the physics from it. ``field_of_view = 0``
-  (a point-to-point range) and ``variance`` is the noise variance in m^2.
+  (a point-to-point range) and ``variance`` is the noise variance in m^2 (0 = unknown). A
+  received variance is passed on as it is: the core uses a positive one and counts a negative
+  or non-finite one as bad, taking it as unknown (``core/links.py``), so that the input log
+  holds what arrived and ``replay`` counts the same.
 * Velocities are ``[vx, vy]`` in m/s in agent 0's own frame (REP 103: x forward, y left).
 * The supervisor's state is a ``std_msgs/Float64MultiArray`` whose elements are named by its
   layout: ``dim[0]`` is ``('state', N, N)`` and ``dim[1 + i]`` is ``(label_i, 1, 1)``, so the
@@ -83,11 +86,12 @@ def clock_message(t: float) -> Clock:
 # ----------------------------------------------------------------------------------- ranges
 @dataclass(frozen=True)
 class RangeSample:
-    """One received range: its value (NaN unless valid), header stamp and REP 117 class."""
+    """One received range: value (NaN unless valid), header stamp, REP 117 class, variance."""
 
     value: float
     stamp: float
     flag: str
+    variance: float = 0.0
 
     @property
     def valid(self) -> bool:
@@ -116,7 +120,7 @@ def range_sample(msg: Range) -> RangeSample:
     value = float(msg.range)
     flag = classify_range(value, float(msg.min_range), float(msg.max_range))
     return RangeSample(value if flag == VALID else math.nan, time_to_seconds(msg.header.stamp),
-                       flag)
+                       flag, float(msg.variance))
 
 
 def range_message(value: float, t: float, frame_id: str, min_range: float, max_range: float,
@@ -209,7 +213,7 @@ def state_labels(names: Sequence[str], n_e: int) -> list[str]:
         labels += [f'age_{name}', f'held_{name}', f'accepted_{name}', f'gated_{name}',
                    f'invalid_{name}']
     return labels + ['fine_mode', 'track_mode', 'heading', 'odom_age', 'cmd_linear_x',
-                     'cmd_linear_y', 'cmd_angular_z']
+                     'cmd_linear_y', 'cmd_angular_z', 'enabled', 'restarts', 'reshapes']
 
 
 def state_vector(state: SupervisorState) -> FloatArray:
@@ -224,7 +228,8 @@ def state_vector(state: SupervisorState) -> FloatArray:
                            np.asarray(mid, dtype=float), state.e.ravel(), state.e_hat.ravel(),
                            np.asarray(links, dtype=float),
                            [float(state.fine_mode), float(state.gain_mode == 'track'),
-                            state.heading, state.odom_age, *state.twist]])
+                            state.heading, state.odom_age, *state.twist, float(state.enabled),
+                            float(state.restarts), float(state.reshapes)]])
 
 
 def state_to_multiarray(state: SupervisorState, names: Sequence[str]) -> Float64MultiArray:
@@ -271,6 +276,9 @@ def diagnostic_values(state: SupervisorState, names: Sequence[str],
         ('base command [linear.x, linear.y, angular.z]',
          '[' + ', '.join(_fmt(v) for v in state.twist) + ']'),
         ('heading from start [rad]', _fmt(state.heading)),
+        ('enabled', str(state.enabled).lower()),
+        ('resets by request', str(state.restarts)),
+        ('reshapes', str(state.reshapes)),
     ]
     if not math.isnan(state.odom_age):
         values.append(('odom age [s]', _fmt(state.odom_age)))
@@ -282,6 +290,8 @@ def diagnostic_values(state: SupervisorState, names: Sequence[str],
             (f'{name} gated', str(s.gated)),
             (f'{name} invalid', str(s.invalid)),
             (f'{name} out of order', str(s.out_of_order)),
+            (f'{name} bad variance', str(s.bad_variance)),
+            (f'{name} reported sigma [m]', _fmt(s.sigma)),
         ]
     values += list((extra or {}).items())
     return [KeyValue(key=k, value=v) for k, v in values]
@@ -299,15 +309,24 @@ def gated_fractions(now: Sequence[LinkStats], before: Sequence[LinkStats]) -> li
 
 def supervisor_level(state: SupervisorState, names: Sequence[str], stale_timeout: float,
                      gated: Sequence[float], gated_warn: float, time_reset: bool,
-                     command_fault: bool, stale_episode: bool = False) -> tuple[bytes, str]:
+                     command_fault: bool, stale_episode: bool = False,
+                     disabled_by: str = 'request (~/enable)') -> tuple[bytes, str]:
     """
     The diagnostic level and message of the supervisor.
 
-    STALE with a stale link (the command is zero); ERROR if the node had to replace a
-    non-finite command; WARN while waiting for the first ranges, after a time reset, when the
-    command is saturated or a link's gated fraction exceeds ``gated_warn``, or when a link went
-    stale and came back within the period (``stale_episode``); else OK.
+    STALE with a stale link (the command is zero); OK while disabled (by ``disabled_by``: the
+    robot stands still as asked), WARN if a link is silent meanwhile; ERROR if the node had to
+    replace a non-finite command; WARN while waiting for the first ranges, after a time reset,
+    when the command is saturated or a link's gated fraction exceeds ``gated_warn``, or when a
+    link went stale and came back within the period (``stale_episode``); else OK.
     """
+    if state.status == Status.DISABLED:
+        message = f'disabled by {disabled_by}: commanding zero, integrators frozen'
+        silent = [n for n, age in zip(names, state.link_ages) if not age <= stale_timeout]
+        if silent:
+            return DiagnosticStatus.WARN, (f'{message}; no range for more than '
+                                           f'{stale_timeout:g} s from {", ".join(silent)}')
+        return DiagnosticStatus.OK, message
     if state.status == Status.STALE:
         stale = [n for n, age in zip(names, state.link_ages) if not age <= stale_timeout]
         what = [f'no range for more than {stale_timeout:g} s from {", ".join(stale)}'] \

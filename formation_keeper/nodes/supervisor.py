@@ -21,11 +21,25 @@ ours, and the hold semantics of the core only needs the order of arrival. Stamps
 seeing in ``/diagnostics``) and the sample is still used. The control loop is a timer of the
 node's clock at ``control_rate``; the watchdog (stale links -> zero command, integrators
 frozen) and the reset on time going backwards are the core's.
+
+Run-time control (docs/algorithm.md Sec. 9.10): the services ``~/enable``
+(``std_srvs/SetBool``: false stops the robot at once, integrators frozen, status ``disabled``;
+true resumes as after a stale spell) and ``~/reset`` (``std_srvs/Trigger``: start from scratch),
+and a new shape while running (``desired_distances``, ``nominal_neighbor_positions`` set as
+parameters). A new shape is validated in the parameter callback as at start-up (the values and
+the geometry: microseconds), so a refused change gets the start-up error as its reason; its P
+is built on a worker thread, never in the executor, and the shape is applied at the first tick
+after it is ready (the next one: P takes 0.3-2 ms). Should P itself refuse the shape (a cover
+that would touch singular matrices), the parameters are set back and the error logged. Each
+change goes into the input log at its place among the samples, so ``replay`` reproduces it.
+:class:`SupervisorBehaviour` is all of it, shared with the lifecycle node
+(:mod:`formation_keeper.nodes.supervisor_lifecycle`).
 """
 
 from __future__ import annotations
 
-from collections import Counter
+from collections import Counter, deque
+from concurrent.futures import Future, ThreadPoolExecutor
 import functools
 import math
 import multiprocessing
@@ -39,9 +53,11 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
+from rcl_interfaces.msg import SetParametersResult
 from rclpy.clock import Clock, ClockType
 from rclpy.duration import Duration
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 from rclpy.qos import (
     DurabilityPolicy,
     qos_profile_sensor_data,
@@ -50,6 +66,7 @@ from rclpy.qos import (
 )
 from sensor_msgs.msg import Range
 from std_msgs.msg import Float64MultiArray, String
+from std_srvs.srv import SetBool, Trigger
 import yaml
 
 from formation_keeper.core.config import (
@@ -60,8 +77,11 @@ from formation_keeper.core.config import (
     SUPERVISOR_PARAMETERS,
     SupervisorConfig,
 )
-from formation_keeper.core.inputlog import encode_inputs
+from formation_keeper.core.design import parameter_set_for, shape_geometry
+from formation_keeper.core.errors import ConfigError
+from formation_keeper.core.inputlog import ENABLE, encode_inputs, Event, RESET, RESHAPE
 from formation_keeper.core.links import LinkStats
+from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.supervisor import Supervisor
 from formation_keeper.core.types import Status
 from formation_keeper.nodes import conversions as conv
@@ -104,6 +124,8 @@ SUPERVISOR_NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
                   'control loop) and warn if dwell_time is below it.'),
 )
 ALL_PARAMETERS = SUPERVISOR_PARAMETERS + SUPERVISOR_NODE_PARAMETERS
+# The parameters that may change while running: the shape (docs/algorithm.md Sec. 9.10).
+SHAPE_PARAMETERS = tuple(spec.name for spec in SUPERVISOR_PARAMETERS if not spec.read_only)
 
 
 def _dwell_bound_worker(config: SupervisorConfig, conn: Connection) -> None:
@@ -120,14 +142,39 @@ def _dwell_bound_worker(config: SupervisorConfig, conn: Connection) -> None:
     conn.close()
 
 
-class SupervisorNode(Node):
-    """ROS adapter of :class:`formation_keeper.core.supervisor.Supervisor`."""
+class SupervisorBehaviour:
+    """
+    What the supervisor node does, on a plain and on a lifecycle node alike (a mixin of Node).
 
-    def __init__(self, **kwargs: Any) -> None:
-        super().__init__(NODE_NAME, **kwargs)
-        values = declare_node_parameters(self, ALL_PARAMETERS)
-        self.config = SupervisorConfig.from_params(spec_values(values, SUPERVISOR_PARAMETERS))
+    :meth:`_setup` builds the core from the parameter values and creates every topic, timer and
+    service; :meth:`_teardown` destroys them again (a lifecycle node's cleanup).
+    :attr:`_active` is the lifecycle's activation (always True for the plain node): the core
+    runs enabled only while active and enabled by ``~/enable``.
+    """
+
+    # ---------------------------------------------------------------------------- set-up
+    def _init_behaviour(self) -> None:
+        """State that lives as long as the node (before any :meth:`_setup`)."""
+        self.supervisor: Supervisor | None = None
+        self._active = True
+        self._requested_enabled = True
+        self._entities: list[tuple[Any, Any]] = []
+        # Shapes accepted, in order, each with the future of its P (built on a worker).
+        self._shapes: deque[tuple[SupervisorConfig, Future[tuple[ParameterSet, float]]]] = \
+            deque()
+        self._shape_builder = ThreadPoolExecutor(max_workers=1, thread_name_prefix='shape')
+        self._shape_candidate: tuple[Any, SupervisorConfig] | None = None
+        self._bound_conn: Connection | None = None
+        self._bound_process: multiprocessing.process.BaseProcess | None = None
+        self.add_on_set_parameters_callback(self._check_shape)
+        self.add_post_set_parameters_callback(self._commit_shape)
+
+    def _setup(self, values: dict[str, Any]) -> None:
+        """Build the core from ``values`` (ConfigError names a bad one) and the interfaces."""
+        self._core_values = spec_values(values, SUPERVISOR_PARAMETERS)
+        self.config = SupervisorConfig.from_params(self._core_values)
         self.supervisor = Supervisor(self.config)
+        self._shapes.clear()        # requests for an earlier configuration
         self.names = self.config.neighbor_names
         self.stamped = bool(values['use_stamped_cmd_vel'])
         self.frame_id = str(values['frame_id'])
@@ -142,41 +189,74 @@ class SupervisorNode(Node):
         self._stale_in_period = False
         self._links_before = [LinkStats() for _ in range(n)]
         self._dwell_bound: float | None = None
-        self._bound_conn: Connection | None = None
-        self._bound_process: multiprocessing.process.BaseProcess | None = None
+        self._last_build_ms = math.nan
+        self._entities = []
 
-        self._cmd_pub = self.create_publisher(TwistStamped if self.stamped else Twist,
-                                              'cmd_vel', COMMAND_QOS)
-        self._state_pub = self.create_publisher(Float64MultiArray, '~/state', 10)
-        self._diag_pub = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
+        def keep(kind: str, entity: Any) -> Any:
+            self._entities.append((kind, entity))
+            return entity
+
+        self._cmd_pub = keep(*self._create_command_publisher(
+            TwistStamped if self.stamped else Twist, 'cmd_vel', COMMAND_QOS))
+        self._state_pub = keep('publisher', self.create_publisher(Float64MultiArray, '~/state',
+                                                                  10))
+        self._diag_pub = keep('publisher', self.create_publisher(DiagnosticArray, '/diagnostics',
+                                                                 10))
         # What the core saw and did, tick by tick, for `formation-keeper replay`.
-        self._inputs_pub = self.create_publisher(Float64MultiArray, '~/inputs', INPUTS_QOS)
+        self._inputs_pub = keep('publisher', self.create_publisher(
+            Float64MultiArray, '~/inputs', INPUTS_QOS))
         self._samples: list[tuple[int, float, float, float]] = []
+        self._variances: list[float] = []
         self._odometry: list[tuple[float, float, float, float, float]] = []
+        self._events: list[Event] = []
         self._tick = 0
-        self._config_pub = self.create_publisher(String, '~/config', CONFIG_QOS)
-        core_values = spec_values(values, SUPERVISOR_PARAMETERS)
+        self._config_pub = keep('publisher', self.create_publisher(String, '~/config',
+                                                                   CONFIG_QOS))
         self._config_pub.publish(String(data=yaml.safe_dump(
             {k: list(v) if isinstance(v, (list, tuple)) else v
-             for k, v in core_values.items()}, sort_keys=True)))
+             for k, v in self._core_values.items()}, sort_keys=True)))
         for i, name in enumerate(self.names):
-            self.create_subscription(Range, f'range/{name}', functools.partial(self._on_range, i),
-                                     qos_profile_sensor_data)
-        self._odom_sub = (self.create_subscription(Odometry, 'odom', self._on_odom,
-                                                   qos_profile_sensor_data)
-                          if self.supervisor.drive.needs_odom else None)
-        self.create_timer(1.0 / self.config.control_rate, self._on_tick)
+            keep('subscription', self.create_subscription(
+                Range, f'range/{name}', functools.partial(self._on_range, i),
+                qos_profile_sensor_data))
+        self._odom_sub = (keep('subscription', self.create_subscription(
+            Odometry, 'odom', self._on_odom, qos_profile_sensor_data))
+            if self.supervisor.drive.needs_odom else None)
+        keep('service', self.create_service(SetBool, '~/enable', self._on_enable))
+        keep('service', self.create_service(Trigger, '~/reset', self._on_reset))
+        keep('timer', self.create_timer(1.0 / self.config.control_rate, self._on_tick))
         # The control timer runs on the node clock, which stops when /clock stops (sim time).
         # A steady-clock watchdog then commands zero and reports, as for a stale link.
         self._last_tick_wall = time.monotonic()
         self._clock_stalled = False
         self._stall_reported = 0.0
-        self.create_timer(1.0 / self.config.control_rate, self._on_watchdog,
-                          clock=Clock(clock_type=ClockType.STEADY_TIME))
-        self.create_timer(float(values['diagnostics_period']), self._on_diagnostics)
+        keep('timer', self.create_timer(1.0 / self.config.control_rate, self._on_watchdog,
+                                        clock=Clock(clock_type=ClockType.STEADY_TIME)))
+        keep('timer', self.create_timer(float(values['diagnostics_period']),
+                                        self._on_diagnostics))
+        self._dwell_time_check = bool(values['dwell_time_check'])
+        self._sync_enabled()
         self._log_summary()
-        if values['dwell_time_check']:
+        if self._dwell_time_check:
             self._start_dwell_bound()
+
+    def _create_command_publisher(self, msg_type: Any, topic: str,
+                                  qos: QoSProfile) -> tuple[str, Any]:
+        """The ``cmd_vel`` publisher as ``(kind, publisher)`` (a lifecycle node's is managed)."""
+        return 'publisher', self.create_publisher(msg_type, topic, qos)
+
+    def _teardown(self) -> None:
+        """Destroy what :meth:`_setup` created; the core goes with it."""
+        self._stop_dwell_bound()
+        destroy = {'publisher': self.destroy_publisher,
+                   'lifecycle_publisher': self.destroy_lifecycle_publisher
+                   if hasattr(self, 'destroy_lifecycle_publisher') else None,
+                   'subscription': self.destroy_subscription,
+                   'service': self.destroy_service, 'timer': self.destroy_timer}
+        for kind, entity in reversed(self._entities):
+            destroy[kind](entity)
+        self._entities = []
+        self.supervisor = None
 
     # -------------------------------------------------------------------------- helpers
     def _now(self) -> float:
@@ -267,8 +347,10 @@ class SupervisorNode(Node):
             self._invalid_kinds[link][sample.flag] += 1
         # Flagged samples go in as NaN: the core counts them as invalid. The header stamp lets
         # the core refuse duplicates and late resends (receipt time cannot tell them apart).
-        self.supervisor.add_range(link, t, sample.value, sample.stamp)
+        # The variance goes in as received; the core counts a bad one and ignores it.
+        self.supervisor.add_range(link, t, sample.value, sample.stamp, sample.variance)
         self._samples.append((link, t, sample.value, sample.stamp))
+        self._variances.append(sample.variance)
 
     def _on_odom(self, msg: Odometry) -> None:
         t = self._now()
@@ -303,6 +385,7 @@ class SupervisorNode(Node):
             self._clock_stalled = False
             self.get_logger().info('node clock running again: control resumes')
         t = self._now()
+        self._apply_shapes()
         cmd = self.supervisor.update(t)
         twist = cmd.base_twist()
         if not all(math.isfinite(v) for v in twist):
@@ -314,9 +397,11 @@ class SupervisorNode(Node):
         self._publish_command(twist, t)
         self._inputs_pub.publish(Float64MultiArray(
             data=encode_inputs(t, self._tick, cmd.velocity, cmd.status, self._samples,
-                               self._odometry)))
+                               self._odometry, self._variances, self._events)))
         self._samples.clear()
+        self._variances.clear()
         self._odometry.clear()
+        self._events.clear()
         self._tick += 1
         self._log_transition(cmd.status, t)
         if cmd.switched:
@@ -353,15 +438,24 @@ class SupervisorNode(Node):
             if not snap.odom_age <= timeout and not math.isnan(snap.odom_age):
                 log.warning(f'no odom for more than {timeout:g} s '
                             f'({snap.odom_age:.2f} s): commanding zero, integrators frozen')
-        elif status == Status.OK and previous == Status.STALE:
-            log.info(f'all links delivering again after {t - self._status_since:.2f} s: '
-                     'resuming')
+        elif status == Status.DISABLED:
+            log.info(f'disabled by {self._disabled_by()}: commanding zero, integrators frozen')
+        elif status == Status.OK and previous in (Status.STALE, Status.DISABLED):
+            what = 'all links delivering again' if previous == Status.STALE else 'enabled'
+            log.info(f'{what} after {t - self._status_since:.2f} s: resuming')
         elif status == Status.OK:
             log.info('all links delivering: control running')
         elif status == Status.WAITING and previous == Status.TIME_RESET:
             log.info('waiting for every link to deliver after the reset')
         self._status = status
         self._status_since = t
+
+    def _disabled_by(self) -> str:
+        return 'request (~/enable)' if self._active else 'the lifecycle (inactive)'
+
+    def _node_diagnostics(self) -> dict[str, str]:
+        """Key/values the kind of node adds to /diagnostics (a lifecycle node: its state)."""
+        return {}
 
     def _on_diagnostics(self) -> None:
         self._poll_dwell_bound()
@@ -372,7 +466,7 @@ class SupervisorNode(Node):
         level, message = conv.supervisor_level(
             state, self.names, self.config.stale_timeout, gated, GATED_WARN_FRACTION,
             self._reset_in_period, self._fault_in_period,
-            self._stale_in_period and state.status != Status.STALE)
+            self._stale_in_period and state.status != Status.STALE, self._disabled_by())
         self._stale_in_period = False
         self._reset_in_period = False
         self._fault_in_period = False
@@ -380,7 +474,11 @@ class SupervisorNode(Node):
                  'non-finite commands': str(self._command_faults),
                  'dwell time [s]': f'{self.config.dwell_time:g}',
                  'dwell-time bound [s]': ('not computed' if self._dwell_bound is None
-                                          else f'{self._dwell_bound:.4g}')}
+                                          else f'{self._dwell_bound:.4g}'),
+                 'desired distances [m]': ', '.join(f'{d:g}'
+                                                    for d in self.config.desired_distances),
+                 'last P build [ms]': f'{self._last_build_ms:.3g}',
+                 **self._node_diagnostics()}
         drive = self.supervisor.drive
         if drive.needs_odom:
             extra['odom received'] = str(drive.received)
@@ -397,16 +495,154 @@ class SupervisorNode(Node):
         msg.header.stamp = conv.seconds_to_time(t)
         self._diag_pub.publish(msg)
 
+    # ----------------------------------------------------------------- run-time control
+    def _event(self, kind: str, args: tuple[float, ...] = ()) -> None:
+        """Log a run-time change at its place among this tick's samples (for replay)."""
+        self._events.append(Event(kind, len(self._samples), len(self._odometry), args))
+
+    def _sync_enabled(self) -> None:
+        """Enable the core while active and enabled by ``~/enable``; log a change."""
+        enabled = self._active and self._requested_enabled
+        if self.supervisor is not None and enabled != self.supervisor.enabled:
+            self.supervisor.set_enabled(enabled)
+            self._event(ENABLE, (1.0 if enabled else 0.0,))
+            if not enabled:
+                self._publish_command((0.0, 0.0, 0.0), self._now())    # at once
+
+    def _on_enable(self, request: SetBool.Request,
+                   response: SetBool.Response) -> SetBool.Response:
+        """``~/enable``: false stops the robot (zero, integrators frozen); true resumes."""
+        self._requested_enabled = bool(request.data)
+        self._sync_enabled()
+        response.success = True
+        if not request.data:
+            response.message = 'disabled: commanding zero, integrators frozen'
+        elif self._active:
+            response.message = 'enabled: control runs (resumed as after a stale spell)'
+        else:
+            response.message = 'enabled, but the node is inactive: control starts on activate'
+        return response
+
+    def _on_reset(self, request: Trigger.Request,
+                  response: Trigger.Response) -> Trigger.Response:
+        """``~/reset``: start from scratch (every state to its initial value, counters kept)."""
+        self.supervisor.restart()
+        self._event(RESET)
+        self._publish_command((0.0, 0.0, 0.0), self._now())
+        self.get_logger().info(f'reset by request ({self.supervisor.restarts}): waiting for '
+                               'every link to deliver')
+        response.success = True
+        response.message = ('state reset: waiting for every link to deliver'
+                            + ('' if self.supervisor.enabled else ' (still disabled)'))
+        return response
+
+    def _shapes_live(self) -> bool:
+        """Whether a change of the shape is a reshaping (not a value for a later configure)."""
+        return self.supervisor is not None
+
+    def _check_shape(self, parameters: list[Parameter]) -> SetParametersResult:
+        """
+        On-set callback: validate a new shape as at start-up (the values and the geometry).
+
+        A refused change gets the start-up error as its reason. The checks take microseconds;
+        the P of an accepted shape is built on the worker (:meth:`_commit_shape`).
+        """
+        changed = {p.name: list(p.value) for p in parameters if p.name in SHAPE_PARAMETERS}
+        if not changed or not self._shapes_live():
+            return SetParametersResult(successful=True)
+        try:
+            config = SupervisorConfig.from_params({**self._core_values, **changed})
+            shape_geometry(config)
+        except ConfigError as exc:
+            return SetParametersResult(successful=False, reason=str(exc))
+        self._shape_candidate = (_shape_key(parameters), config)
+        return SetParametersResult(successful=True)
+
+    def _commit_shape(self, parameters: list[Parameter]) -> None:
+        """Post-set callback: the shape is accepted; build its P on the worker."""
+        candidate = self._shape_candidate
+        self._shape_candidate = None
+        if candidate is None or candidate[0] != _shape_key(parameters):
+            return
+        config = candidate[1]
+        self._core_values = {**self._core_values,
+                             **{p.name: list(p.value) for p in parameters
+                                if p.name in SHAPE_PARAMETERS}}
+        in_use = self._shapes[-1][0] if self._shapes else self.config
+        if config != in_use:        # not the shape in use set back after a failure
+            self._shapes.append((config, self._shape_builder.submit(_build_shape, config)))
+
+    def _apply_shapes(self) -> None:
+        """At a tick: take the shapes whose P is ready, in order (Sec. 9.10)."""
+        while self._shapes and self._shapes[0][1].done():
+            config, future = self._shapes.popleft()
+            try:
+                pset, build_ms = future.result()
+            except Exception as exc:  # noqa: BLE001 - a ConfigError of the cover, or a bug
+                self.get_logger().error(f'new shape refused while building its P: {exc}')
+                if not self._shapes:
+                    self._set_shape_back()
+                continue
+            self.supervisor.reshape(config, pset)
+            self.config = config
+            self._last_build_ms = build_ms
+            flat = [v for xy in config.nominal_neighbor_positions for v in xy]
+            self._event(RESHAPE, (*config.desired_distances, *flat))
+            self.get_logger().info(
+                f'new shape {self.supervisor.reshapes}: desired_distances '
+                f'[{", ".join(f"{d:g}" for d in config.desired_distances)}] m; P rebuilt in '
+                f'{build_ms:.2f} ms ({len(pset.balls)} balls); moving to the new place')
+            if self._dwell_time_check:
+                self._stop_dwell_bound()
+                self._dwell_bound = None
+                self._start_dwell_bound()
+
+    def _set_shape_back(self) -> None:
+        """Set the shape parameters back to the shape in use (its P refused the new one)."""
+        cfg = self.config
+        flat = [v for xy in cfg.nominal_neighbor_positions for v in xy]
+        self.set_parameters_atomically([
+            Parameter('desired_distances', value=list(cfg.desired_distances)),
+            Parameter('nominal_neighbor_positions', value=flat)])
+        self.get_logger().warning('desired_distances and nominal_neighbor_positions set back '
+                                  'to the shape in use')
+
     # ------------------------------------------------------------------------- shutdown
     def stop(self) -> None:
         """Publish a final zero command (the robot must not keep the last one)."""
+        if self.supervisor is None:
+            return
         self._publish_command((0.0, 0.0, 0.0), self._now())
         self._cmd_pub.wait_for_all_acked(Duration(nanoseconds=int(FINAL_COMMAND_TIMEOUT * 1e9)))
 
     def destroy_node(self) -> None:
-        """Stop the background bound computation, then destroy the node."""
+        """Stop the background work (dwell-time bound, shapes), then destroy the node."""
         self._stop_dwell_bound()
+        self._shape_builder.shutdown(wait=False, cancel_futures=True)
         super().destroy_node()
+
+
+def _build_shape(config: SupervisorConfig) -> tuple[ParameterSet, float]:
+    """On the worker: P of ``config`` and how long it took (ms)."""
+    start = time.perf_counter()
+    pset = parameter_set_for(config)
+    return pset, 1e3 * (time.perf_counter() - start)
+
+
+def _shape_key(parameters: list[Parameter]) -> tuple[tuple[str, tuple[Any, ...]], ...]:
+    """The shape values a set-parameters request carries, as a comparable key."""
+    return tuple(sorted((p.name, tuple(p.value)) for p in parameters
+                        if p.name in SHAPE_PARAMETERS))
+
+
+class SupervisorNode(SupervisorBehaviour, Node):
+    """ROS adapter of :class:`formation_keeper.core.supervisor.Supervisor`."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(NODE_NAME, **kwargs)
+        values = declare_node_parameters(self, ALL_PARAMETERS)
+        self._init_behaviour()
+        self._setup(values)
 
 
 def main(args: list[str] | None = None) -> int:
