@@ -26,6 +26,7 @@ setup(
     entry_points={
         'console_scripts': [
             'supervisor = formation_keeper.nodes.supervisor:main',
+            'supervisor_lifecycle = formation_keeper.nodes.supervisor_lifecycle:main',
             'neighbor_sim = formation_keeper.nodes.neighbor_sim:main',
             'recorder = formation_keeper.nodes.recorder:main',
             'range_adapter = formation_keeper.nodes.range_adapter:main',

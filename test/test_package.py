@@ -3,7 +3,7 @@ The package as a ROS 2 user gets it: built with colcon, executables found as ``r
 
 ``ros2 run PKG EXE`` (ros2cli jazzy) takes ``get_package_prefix(PKG)`` from the ament index and
 runs the executable file ``<prefix>/lib/PKG/EXE``. This test builds the package in a temporary
-workspace, resolves the four executables that way after ``source install/setup.bash``, starts
+workspace, resolves the five executables that way after ``source install/setup.bash``, starts
 the supervisor from that path, feeds it ranges over DDS and receives finite commands.
 """
 
@@ -22,7 +22,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN_ID = '57'
-EXECUTABLES = ('supervisor', 'neighbor_sim', 'recorder', 'range_adapter')
+EXECUTABLES = ('supervisor', 'supervisor_lifecycle', 'neighbor_sim', 'recorder', 'range_adapter')
 RESOLVE = ('import os, sys\n'
            'from ament_index_python.packages import get_package_prefix\n'
            'prefix = get_package_prefix("formation_keeper")\n'

@@ -156,12 +156,22 @@ def declare_parameters(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, 
             given = _override_value(node, spec.name)
             raise ConfigError(spec.name, f'expected {TYPE_HINTS[spec.type]}, got '
                               f'{given!r}') from None
-        if param.type_ == Parameter.Type.NOT_SET:
-            values[spec.name] = [] if is_array else spec.default
-        else:
-            value = param.value
-            values[spec.name] = list(value) if is_array else value
+        values[spec.name] = _value_of(spec, param)
     return values
+
+
+def _value_of(spec: ParameterSpec, param: Parameter) -> Any:
+    """The plain value of a declared parameter (an untyped empty list reads as ``[]``)."""
+    is_array = spec.type in (DOUBLE_ARRAY, STRING_ARRAY)
+    if param.type_ == Parameter.Type.NOT_SET:
+        return [] if is_array else spec.default
+    return list(param.value) if is_array else param.value
+
+
+def parameter_values(node: Node, specs: Iterable[ParameterSpec]) -> dict[str, Any]:
+    """``{name: value}`` of parameters already declared (a lifecycle node's configure)."""
+    return {spec.name: _value_of(spec, node.get_parameter_or(spec.name, Parameter(spec.name)))
+            for spec in specs}
 
 
 def unknown_overrides(node: Node, specs: Iterable[ParameterSpec]) -> list[str]:
@@ -172,23 +182,30 @@ def unknown_overrides(node: Node, specs: Iterable[ParameterSpec]) -> list[str]:
                   if name not in known and not name.startswith('qos_overrides.'))
 
 
-def refuse_read_only(specs: Sequence[ParameterSpec]
+READ_ONLY_REASON = ('is read-only: the node is built from it at start-up; restart the node '
+                    'with the new value')
+
+
+def refuse_read_only(specs: Sequence[ParameterSpec], locked: Callable[[], bool] = lambda: True,
+                     reason: str = READ_ONLY_REASON
                      ) -> Callable[[list[Parameter]], SetParametersResult]:
     """
     Return an on-set-parameters callback that refuses changes to read-only parameters.
 
-    rclpy's descriptor check already refuses them; this callback says why, for the rare path
-    where a descriptor is bypassed, and is where validation of dynamic parameters belongs.
+    A plain node declares them ``read_only``, and rclpy's descriptor check refuses them before
+    any callback (its reason: 'Trying to set a read-only parameter: NAME.'); this callback says
+    why, for the rare path where a descriptor is bypassed. A lifecycle node declares them
+    writable and passes ``locked`` (whether they are in use: while configured) and its
+    ``reason``. The parameters that may change while running (``read_only`` False) are
+    validated by the node's own callback.
     """
     read_only = {s.name for s in specs if s.read_only}
 
     def callback(parameters: list[Parameter]) -> SetParametersResult:
         for param in parameters:
-            if param.name in read_only:
-                return SetParametersResult(
-                    successful=False,
-                    reason=f'parameter {param.name!r} is read-only: the node is built from it '
-                    'at start-up; restart the node with the new value')
+            if param.name in read_only and locked():
+                return SetParametersResult(successful=False,
+                                           reason=f'parameter {param.name!r} {reason}')
         return SetParametersResult(successful=True)
 
     return callback
