@@ -231,22 +231,26 @@ def test_enable_true_resumes_where_control_stopped(
     asked = time.monotonic()
     response = op.call(SetBool, 'supervisor/enable', SetBool.Request(data=True))
     assert response.success and 'enabled' in response.message
-    assert op.spin_until(lambda: any(s['status'] == Status.OK.code
-                                     for s in op.states_since(asked)), TIMEOUT)
-    first = next(s for s in op.states_since(asked) if s['status'] == Status.OK.code)
-    # One control step on from the kept command (the ranges did not change, so neither did
-    # e): no jump. A step is at most what the steps before the pause were, or a tenth of the
-    # speed (a switch of G-hat due at the pause happens at the resume, as it would have).
+    assert op.spin_until(lambda: sum(s['status'] == Status.OK.code
+                                     for s in op.states_since(asked)) > 26, TIMEOUT)
+    after = [s for s in op.states_since(asked) if s['status'] == Status.OK.code]
+    first = after[0]
+    # The command goes on from the kept one at the rate it has around the pause (the ranges
+    # did not change, so neither did e): no jump, however late the tick.
     history = [s for _, s in op.states]
     k = next(i for i, s in enumerate(history) if s['status'] == Status.DISABLED.code)
-    window = history[k - 26:k]
-    assert all(s['status'] == Status.OK.code for s in window)
-    before = max(math.hypot(b['vx'] - a['vx'], b['vy'] - a['vy'])
+    before = history[k - 26:k]
+    assert all(s['status'] == Status.OK.code for s in before)
+    around = max(_rate(a, b) for window in (before, after[:26])
                  for a, b in zip(window, window[1:]))
-    step = math.hypot(first['vx'] - kept['vx'], first['vy'] - kept['vy'])
-    assert step <= max(3.0 * before, 0.1 * math.hypot(kept['vx'], kept['vy'])), (step, before)
+    assert _rate(kept, first) <= 3.0 * around + 0.1, (_rate(kept, first), around)
     assert first['enabled'] == 1.0
     assert op.spin_until(lambda: any(t > asked and np.any(v) for t, v in op.commands), TIMEOUT)
+
+
+def _rate(a: dict[str, float], b: dict[str, float]) -> float:
+    """How fast the kept command u_0 changed from state ``a`` to ``b`` (m/s^2)."""
+    return math.hypot(b['vx'] - a['vx'], b['vy'] - a['vy']) / (b['t'] - a['t'])
 
 
 def test_reset_starts_from_scratch(open_loop: tuple[Operator, NodeProcess]) -> None:

@@ -194,14 +194,22 @@ def test_deactivate_sends_zero_keeps_the_estimator_and_activate_resumes(
     for label in ('vx', 'vy', 'e_hat_0', 'monitor_signal'):
         assert len({s[label] for s in frozen}) == 1, label
     kept = frozen[-1]
+    running = [s for _, s in mgr.states if s['status'] == Status.OK.code][-25:]
     mark = time.monotonic()
     assert mgr.change(Transition.TRANSITION_ACTIVATE)
-    assert mgr.spin_until(lambda: any(s['status'] == Status.OK.code
-                                      for s in mgr.states_since(mark)), TIMEOUT)
-    first = next(s for s in mgr.states_since(mark) if s['status'] == Status.OK.code)
-    speed = math.hypot(kept['vx'], kept['vy'])
-    assert speed > 0.05
-    assert math.hypot(first['vx'] - kept['vx'], first['vy'] - kept['vy']) < 0.2 * speed
+    assert mgr.spin_until(lambda: sum(s['status'] == Status.OK.code
+                                      for s in mgr.states_since(mark)) > 25, TIMEOUT)
+    after = [s for s in mgr.states_since(mark) if s['status'] == Status.OK.code]
+    # The command goes on from the one kept at the rate it has around the pause (the ranges
+    # did not change): no jump, however late the tick.
+    around = max(_rate(a, b) for window in (running, after)
+                 for a, b in zip(window, window[1:]))
+    assert _rate(kept, after[0]) <= 3.0 * around + 0.1, (_rate(kept, after[0]), around)
+
+
+def _rate(a: dict[str, float], b: dict[str, float]) -> float:
+    """How fast the kept command u_0 changed from state ``a`` to ``b`` (m/s^2)."""
+    return math.hypot(b['vx'] - a['vx'], b['vy'] - a['vy']) / (b['t'] - a['t'])
 
 
 def test_cleanup_and_shutdown(managed: tuple[Manager, NodeProcess]) -> None:
