@@ -43,6 +43,10 @@ def test_small_sweep_through_the_cli_writes_table_summary_and_plots(tmp_path: Pa
     summary = (out / 'summary.md').read_text()
     assert '| supervisor | 6 |' in summary and 'extremum_seeking' in summary
     assert 'supervisor success rate' in summary
+    # The default base is the paper's point: no per-base section, no per-base plot.
+    assert 'Per base' not in summary and not (out / 'bases.png').exists()
+    assert {(r['base'], r['tag_x'], r['base_lag_s'], r['base_acceleration'])
+            for r in table.rows} == {('holonomic', 0.0, 0.0, 0.0)}
     assert 'Sweep of' in capsys.readouterr().out
     pytest.importorskip('pyarrow')
     import pyarrow.parquet as pq
@@ -163,8 +167,8 @@ def test_summary_statistics_and_targets() -> None:
 
 
 # The modules of formation_keeper/sweep, each importing only modules before it.
-SWEEP_LAYERS = ('columns', 'targets', 'manoeuvres', 'trials', 'table', 'execution', 'plots',
-                'output', 'cli', '__main__', '__init__')
+SWEEP_LAYERS = ('columns', 'targets', 'manoeuvres', 'bases', 'trials', 'table', 'execution',
+                'plots', 'output', 'cli', '__main__', '__init__')
 
 
 def _imported_modules(tree: ast.Module) -> set[str]:

@@ -13,6 +13,12 @@ from typing import Any, Callable, Sequence
 
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
 from formation_keeper.entry import run_subcommand
+from formation_keeper.sweep.bases import (
+    BASE_CLASSES,
+    DEFAULT_BASE_ACCELERATION,
+    DEFAULT_BASE_LAG,
+    DEFAULT_BASES,
+)
 from formation_keeper.sweep.execution import run_sweep
 from formation_keeper.sweep.manoeuvres import DEFAULT_MANOEUVRES, MANOEUVRE_CLASSES, MIXED
 from formation_keeper.sweep.output import write_sweep
@@ -26,7 +32,9 @@ def cmd_sweep(args: argparse.Namespace) -> int:
                       controllers=args.controllers, jobs=args.jobs, seed=args.seed,
                       duration=args.duration, scheduler_address=args.scheduler,
                       progress=not args.no_progress, threshold=args.threshold,
-                      rms_bound=args.rms_bound, manoeuvres=args.manoeuvres)
+                      rms_bound=args.rms_bound, manoeuvres=args.manoeuvres,
+                      bases=args.bases, base_lag=args.base_lag,
+                      base_acceleration=args.base_acceleration)
     files = write_sweep(table, args.out)
     print(table.markdown())
     print('wrote ' + ', '.join(str(f) for f in files))
@@ -49,6 +57,19 @@ def register(subparsers: Any, func: Callable[[argparse.Namespace], int] = cmd_sw
                    help='how the formations move, each trial drawing one of the classes '
                    '(space- or comma-separated): ' + ', '.join(MANOEUVRE_CLASSES)
                    + f', or {MIXED} for all (default: straight, the motion of CONFIG)')
+    p.add_argument('--bases', nargs='+', default=list(DEFAULT_BASES),
+                   help="agent 0's base, each trial drawing one (space- or comma-separated): "
+                   + ', '.join(BASE_CLASSES) + f', or {MIXED} for both (default: holonomic, '
+                   "the paper's point); a unicycle draws its tag (on the axle or 0.1-0.3 m "
+                   'ahead), its lag and its acceleration limit, and the supervisor knows them')
+    p.add_argument('--base-lag', nargs=2, metavar=('LO', 'HI'),
+                   default=[f'{v:g}' for v in DEFAULT_BASE_LAG],
+                   help="range of a unicycle's first-order lag, s (default "
+                   + ' '.join(f'{v:g}' for v in DEFAULT_BASE_LAG) + ')')
+    p.add_argument('--base-acceleration', nargs=2, metavar=('LO', 'HI'),
+                   default=[f'{v:g}' for v in DEFAULT_BASE_ACCELERATION],
+                   help="range of a unicycle's acceleration limit, m/s^2 (default "
+                   + ' '.join(f'{v:g}' for v in DEFAULT_BASE_ACCELERATION) + '; 0 0 for none)')
     p.add_argument('--jobs', type=int, default=None,
                    help='local worker processes (default: the number of CPUs)')
     p.add_argument('--out', default='sweep', help='output directory (./sweep)')

@@ -1,7 +1,7 @@
 """
 The columns of the sweep table: what one row per (trial, controller) holds, in order.
 
-The scenario parameters of the trial (its manoeuvre's among them), the metrics of
+The scenario parameters of the trial (its manoeuvre's and its base's among them), the metrics of
 ``simulate``, then what the sweep adds (the response to manoeuvres among them).
 Names only: the code that fills the rows (:mod:`formation_keeper.sweep.trials`) and the code
 that summarises and writes them (:mod:`formation_keeper.sweep.table`) share them without
@@ -15,10 +15,11 @@ PARAMETER_COLUMNS = ('trial', 'controller', 'seed', 'heading_rad', 'noise_std_m'
                      'start_distance_m', 'start_bearing_rad', 'rate_hz', 'orientation_rad',
                      'shape', 'target', 'desired_distances', 'g_condition', 'duration_s_set',
                      'manoeuvre', 'path_segments', 'path_repeat', 'rotates', 'speed_mps',
-                     'radius_m', 'turn_deg', 'period_s', 'stop_s')
+                     'radius_m', 'turn_deg', 'period_s', 'stop_s', 'base', 'tag_x',
+                     'base_lag_s', 'base_acceleration')
 #: Text columns (everything else is a number, a boolean or empty).
 TEXT_COLUMNS = ('controller', 'shape', 'target', 'desired_distances', 'manoeuvre',
-                'path_segments', 'error')
+                'path_segments', 'base', 'error')
 #: The metrics keys of ``simulate`` (their order in the table).
 METRIC_COLUMNS = ('converged', 'convergence_time_s', 'threshold_m', 'initial_range_error_m',
                   'peak_range_error_m', 'final_range_error_m', 'steady_rms_range_error_m',

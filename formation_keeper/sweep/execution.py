@@ -20,6 +20,14 @@ from typing import Any, Iterable, Iterator, Sequence
 
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD
+from formation_keeper.sweep.bases import (
+    BASE_CLASSES,
+    DEFAULT_BASE_ACCELERATION,
+    DEFAULT_BASE_LAG,
+    DEFAULT_BASES,
+    MAX_BASE_ACCELERATION,
+    MAX_BASE_LAG,
+)
 from formation_keeper.sweep.manoeuvres import (
     DEFAULT_MANOEUVRES,
     expand_classes,
@@ -127,6 +135,32 @@ def parse_list(value: str | Iterable[str], valid: Sequence[str], what: str) -> t
     return tuple(dict.fromkeys(items))
 
 
+def parse_range(values: str | Sequence[float | str], option: str, unit: str, maximum: float,
+                positive: bool = False) -> tuple[float, float]:
+    """
+    Check ``LO HI`` of a range option (two values, or one string of them): numbers,
+    ``0 <= LO <= HI <= maximum``.
+
+    ``positive``: ``LO`` must be above 0 as well, unless the range is ``0 0`` (0 = none: a limit
+    drawn near 0 would be a near-stop, not the absence of a limit).
+    """
+    if isinstance(values, str):
+        values = values.replace(',', ' ').split()
+    text = ' '.join(str(v) for v in values)
+    try:
+        lo, hi = (float(v) for v in values)
+    except (TypeError, ValueError):
+        raise FormationKeeperError(f'{option} takes two numbers LO HI ({unit}), got '
+                                   f'{text!r}') from None
+    if not (0.0 <= lo <= hi <= maximum):
+        raise FormationKeeperError(f'{option} needs 0 <= LO <= HI <= {maximum:g} ({unit}), got '
+                                   f'{text!r}')
+    if positive and lo == 0.0 < hi:
+        raise FormationKeeperError(f'{option}: LO must be above 0 ({unit}; "0 0" for none), '
+                                   f'got {text!r}')
+    return lo, hi
+
+
 def run_sweep(config_path: str | Path, trials: int,
               vary: str | Sequence[str] = VARY_KEYS,
               controllers: str | Sequence[str] = CONTROLLER_NAMES,
@@ -134,13 +168,20 @@ def run_sweep(config_path: str | Path, trials: int,
               scheduler_address: str | None = None, progress: bool = True,
               threshold: float = DEFAULT_THRESHOLD,
               rms_bound: float = SUCCESS_RMS_BOUND,
-              manoeuvres: str | Sequence[str] = DEFAULT_MANOEUVRES) -> SweepTable:
+              manoeuvres: str | Sequence[str] = DEFAULT_MANOEUVRES,
+              bases: str | Sequence[str] = DEFAULT_BASES,
+              base_lag: Sequence[float | str] = DEFAULT_BASE_LAG,
+              base_acceleration: Sequence[float | str] = DEFAULT_BASE_ACCELERATION
+              ) -> SweepTable:
     """
     Run ``trials`` randomised scenarios around ``config_path`` with every controller.
 
-    ``vary``, ``controllers`` and ``manoeuvres`` are names (or comma-separated strings) from
-    :data:`VARY_KEYS`, :data:`CONTROLLER_NAMES` and
-    :data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES` (or ``mixed``: all of them).
+    ``vary``, ``controllers``, ``manoeuvres`` and ``bases`` are names (or comma-separated
+    strings) from :data:`VARY_KEYS`, :data:`CONTROLLER_NAMES`,
+    :data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES` and
+    :data:`~formation_keeper.sweep.bases.BASE_CLASSES` (or ``mixed``: all of them);
+    ``base_lag`` and ``base_acceleration`` the ranges (``LO HI``) of a unicycle's lag (s) and
+    acceleration limit (m/s^2).
     Trials run in ``jobs`` local processes (default ``os.cpu_count()``; 1 = in this process) or
     on the Dask scheduler at ``scheduler_address``. Raises :class:`FormationKeeperError` for
     user mistakes. The rows come back sorted by (trial, controller order).
@@ -153,6 +194,13 @@ def run_sweep(config_path: str | Path, trials: int,
                                         '--manoeuvres'))
     if not classes:
         raise FormationKeeperError('--manoeuvres: name at least one class')
+    base_classes = expand_classes(parse_list(bases, BASE_CLASSES + (MIXED,), '--bases'),
+                                  BASE_CLASSES)
+    if not base_classes:
+        raise FormationKeeperError('--bases: name at least one base')
+    lag = parse_range(base_lag, '--base-lag', 's', MAX_BASE_LAG)
+    acceleration = parse_range(base_acceleration, '--base-acceleration', 'm/s^2',
+                               MAX_BASE_ACCELERATION, positive=True)
     if isinstance(trials, bool) or not isinstance(trials, int) or trials < 1:
         raise FormationKeeperError(f'--trials must be a whole number >= 1, got {trials!r}')
     if jobs is None:
@@ -169,7 +217,7 @@ def run_sweep(config_path: str | Path, trials: int,
         raise FormationKeeperError(f'--vary formation draws triangles, but {config_path} has '
                                    f'{base.scenario.n} neighbours')
     trial_list = make_trials(base, trials, vary_keys, seed, names, duration, threshold,
-                             rms_bound, classes)
+                             rms_bound, classes, base_classes, lag, acceleration)
     started = time.perf_counter()
     rows: list[dict[str, Any]] = []
     bar = _progress(len(trial_list), progress)
@@ -190,6 +238,8 @@ def run_sweep(config_path: str | Path, trials: int,
     meta = {'config': str(config_path), 'trials': trials, 'vary': list(vary_keys),
             'controllers': list(names), 'seed': seed, 'duration': duration,
             'threshold': threshold, 'rms_bound': rms_bound, 'manoeuvres': list(classes),
+            'bases': list(base_classes), 'base_lag': list(lag),
+            'base_acceleration': list(acceleration),
             'workers': workers,
             'wall_time_s': time.perf_counter() - started}
     return SweepTable(rows, meta)

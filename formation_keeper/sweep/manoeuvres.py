@@ -86,10 +86,14 @@ class Manoeuvre:
                 'stop_s': self.stop}
 
 
-def expand_classes(names: Sequence[str]) -> tuple[str, ...]:
-    """The classes that ``names`` (checked names, ``mixed`` among them maybe) stand for."""
+def expand_classes(names: Sequence[str],
+                   every: tuple[str, ...] = MANOEUVRE_CLASSES) -> tuple[str, ...]:
+    """
+    The classes that ``names`` (checked names, ``mixed`` among them maybe) stand for: ``every``
+    class (the manoeuvres', or another list's) with ``mixed``.
+    """
     if MIXED in names:
-        return MANOEUVRE_CLASSES
+        return every
     return tuple(dict.fromkeys(names))
 
 

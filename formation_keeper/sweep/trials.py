@@ -29,8 +29,11 @@ manoeuvre (:mod:`formation_keeper.sweep.manoeuvres`), drawn after everything abo
 generator of its own: by default ``straight``, the base's (``formation_velocity`` and its path:
 ``path_segments``, ``path_repeat``, ``formation_rotates``), so that a sweep without
 ``--manoeuvres`` is the sweep as before; :class:`BaseScenario` fits the true formation at
-t = 0. The duration is fixed (:data:`DEFAULT_DURATION`): a 30 m start at 2 m/s takes 15 s, the
-rest is settling and the steady half.
+t = 0. Agent 0's base (:mod:`formation_keeper.sweep.bases`) is drawn last, from a generator of
+its own too: by default the paper's holonomic point, the sweep as before. It replaces the base
+settings of ``CONFIG`` in both sections (but for the odometry's errors, ``odom_yaw_drift`` and
+``odom_noise_std``, which a unicycle keeps). The duration is fixed (:data:`DEFAULT_DURATION`):
+a 30 m start at 2 m/s takes 15 s, the rest is settling and the steady half.
 
 Besides the metrics of ``simulate``, each row has the run's response to the manoeuvres
 (:func:`formation_keeper.core.metrics.manoeuvre_response` on the onsets of the trial's path):
@@ -59,6 +62,13 @@ from formation_keeper.core.metrics import DEFAULT_THRESHOLD, manoeuvre_response
 from formation_keeper.core.path import formation_motion
 from formation_keeper.core.scenario import formation_scenario
 from formation_keeper.core.simulate import simulate
+from formation_keeper.sweep.bases import (
+    BaseModel,
+    DEFAULT_BASE_ACCELERATION,
+    DEFAULT_BASE_LAG,
+    DEFAULT_BASES,
+    draw_base,
+)
 from formation_keeper.sweep.columns import METRIC_COLUMNS
 from formation_keeper.sweep.manoeuvres import (
     DEFAULT_MANOEUVRES,
@@ -145,6 +155,7 @@ class Trial:
     threshold: float
     rms_bound: float
     manoeuvre: Manoeuvre
+    base_model: BaseModel = BaseModel('holonomic')
 
     def configs(self) -> tuple[ScenarioConfig, SupervisorConfig]:
         """The (truth, supervisor) pair of this trial."""
@@ -158,7 +169,8 @@ class Trial:
             'dropout_rate': scn.dropout_rate, 'range_bias': list(scn.range_bias),
             # The manoeuvre's path: it starts at the heading of formation_velocity (below).
             'path_segments': [v for segment in self.manoeuvre.segments for v in segment],
-            'path_repeat': self.manoeuvre.repeat, 'formation_rotates': self.manoeuvre.rotates}
+            'path_repeat': self.manoeuvre.repeat, 'formation_rotates': self.manoeuvre.rotates,
+            **self.base_model.scenario_overrides(scn)}
         skip = {'neighbor_names', 'desired_distances', 'nominal_neighbor_positions',
                 'target_side'}
         supervisor_overrides: dict[str, Any] = {}
@@ -169,6 +181,7 @@ class Trial:
             supervisor_overrides[name] = list(value) if isinstance(value, tuple) else value
         supervisor_overrides['control_rate'] = self.rate
         supervisor_overrides['stale_timeout'] = max(sup.stale_timeout, 2.0 / self.rate)
+        supervisor_overrides.update(self.base_model.supervisor_overrides())
         return formation_scenario(
             np.array(self.shape), np.array(self.target), orientation=self.orientation,
             offset=base.offset, velocity=scn.formation_velocity,
@@ -190,7 +203,7 @@ class Trial:
                 'target': ' '.join(f'{v:.4f}' for v in self.target),
                 'desired_distances': ' '.join(f'{v:.4f}' for v in desired),
                 'g_condition': float(s[-1] / s[0]), 'duration_s_set': self.duration,
-                **self.manoeuvre.columns()}
+                **self.manoeuvre.columns(), **self.base_model.columns()}
 
 
 def random_triangle(rng: np.random.Generator) -> tuple[FloatArray, FloatArray]:
@@ -230,12 +243,18 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
                 controllers: Sequence[str], duration: float = DEFAULT_DURATION,
                 threshold: float = DEFAULT_THRESHOLD,
                 rms_bound: float = SUCCESS_RMS_BOUND,
-                manoeuvres: Sequence[str] = DEFAULT_MANOEUVRES) -> list[Trial]:
+                manoeuvres: Sequence[str] = DEFAULT_MANOEUVRES,
+                bases: Sequence[str] = DEFAULT_BASES,
+                base_lag: tuple[float, float] = DEFAULT_BASE_LAG,
+                base_acceleration: tuple[float, float] = DEFAULT_BASE_ACCELERATION
+                ) -> list[Trial]:
     """
     Draw ``trials`` scenarios around ``base`` (see the module docstring for the ranges).
 
     ``manoeuvres``: the classes a trial's manoeuvre is drawn from
-    (:data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES`, expanded).
+    (:data:`~formation_keeper.sweep.manoeuvres.MANOEUVRE_CLASSES`, expanded); ``bases``: those
+    its base is drawn from (:data:`~formation_keeper.sweep.bases.BASE_CLASSES`, expanded), a
+    unicycle's lag and acceleration limit in ``base_lag`` and ``base_acceleration`` (checked).
     """
     out = []
     varied = set(vary)
@@ -249,10 +268,13 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
         orientation = rng.uniform(-math.pi, math.pi)
         rate = rng.uniform(RATE_MIN, RATE_MAX)
         noise_seed = int(rng.integers(1, 2**31 - 1))
-        # Last, and from a generator of its own: the draws above do not depend on it.
+        # Last, each from a generator of its own: the draws above do not depend on them (nor
+        # the manoeuvre on the base).
         manoeuvre = draw_manoeuvre(tuple(manoeuvres),
                                    np.random.default_rng(rng.integers(2**63)), duration,
                                    base.scenario)
+        base_model = draw_base(tuple(bases), np.random.default_rng(rng.integers(2**63)),
+                               base_lag, base_acceleration)
         shape: tuple[tuple[float, float], ...] = base.shape
         target = base.target
         if 'formation' in varied:
@@ -270,7 +292,7 @@ def make_trials(base: BaseScenario, trials: int, vary: Sequence[str], seed: int,
             rate=rate if 'rate' in varied else base.supervisor.control_rate,
             orientation=orientation, shape=shape, target=target, base=base,
             controllers=tuple(controllers), duration=duration, threshold=threshold,
-            rms_bound=rms_bound, manoeuvre=manoeuvre))
+            rms_bound=rms_bound, manoeuvre=manoeuvre, base_model=base_model))
     return out
 
 
