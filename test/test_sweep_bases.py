@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+import math
 from pathlib import Path
 
 import pytest
@@ -129,3 +131,59 @@ def test_register_parses_the_bases_options() -> None:
                               '--base-lag', '0.1', '0.3', '--base-acceleration', '1', '2'])
     assert args.bases == ['mixed'] and args.base_lag == ['0.1', '0.3']
     assert args.base_acceleration == ['1', '2']
+
+
+def test_a_mixed_bases_sweep_reports_per_base(tmp_path: Path) -> None:
+    """4 short trials on both bases, with arcs too: rows with their base, the section, plot."""
+    out = tmp_path / 'bases'
+    code = sweep.main([str(CONFIG), '--trials', '4', '--jobs', '1', '--duration', '30',
+                       '--controllers', 'supervisor', 'oracle', '--bases', 'mixed',
+                       '--manoeuvres', 'straight', 'arc', '--seed', '0', '--out', str(out),
+                       '--no-progress'])
+    assert code == 0
+    table = sweep.SweepTable.read_csv(out / 'sweep.csv', {
+        'controllers': ['supervisor', 'oracle'], 'bases': list(sweep.BASE_CLASSES)})
+    assert table.bases() == ['holonomic', 'unicycle'] and table.has_bases()
+    for row in table.rows:
+        assert not row['error']
+        if row['base'] == 'holonomic':
+            assert (row['tag_x'], row['base_lag_s'], row['base_acceleration']) == (0, 0, 0)
+        else:
+            assert 0.0 <= row['base_lag_s'] <= 0.5 and 0.5 <= row['base_acceleration'] <= 1.0
+    # The oracle drives the unicycle too, and gets there.
+    assert all(r['converged'] for r in table.rows if r['controller'] == 'oracle')
+    summary = (out / 'summary.md').read_text()
+    assert '## Per base' in summary and '| unicycle | oracle |' in summary
+    assert '| holonomic | supervisor |' in summary
+    assert (out / 'bases.png').stat().st_size > 0
+    data = json.loads((out / 'sweep.json').read_text())
+    assert data['bases'] == ['holonomic', 'unicycle'] and data['base_lag'] == [0.0, 0.5]
+    assert {(s['base'], s['controller']) for s in data['base_summary']} == {
+        (b, c) for b in ('holonomic', 'unicycle') for c in ('supervisor', 'oracle')}
+
+
+def test_per_base_summary() -> None:
+    rows = []
+    for trial, base in enumerate(('unicycle', 'unicycle', 'holonomic')):
+        for name, ok in (('supervisor', trial != 1), ('oracle', True)):
+            rows.append({'trial': trial, 'controller': name, 'base': base,
+                         'convergence_time_s': 10.0 * (trial + 1) if ok else None,
+                         'steady_rms_range_error_m': 0.01 * (trial + 1),
+                         'first_reach_time_s': 5.0, 'success': ok, 'error': ''})
+    table = sweep.SweepTable(rows, {'controllers': ['supervisor', 'oracle'],
+                                    'bases': ['holonomic', 'unicycle'],
+                                    'base_lag': [0.0, 0.5], 'base_acceleration': [0.5, 1.0]})
+    per = {(s['base'], s['controller']): s for s in table.base_summary()}
+    uni = per[('unicycle', 'supervisor')]
+    assert uni['trials'] == 2 and uni['success_rate'] == 0.5
+    assert math.isinf(uni['median_convergence_all_s'])
+    assert uni['median_steady_rms_m'] == pytest.approx(0.015)
+    assert per[('holonomic', 'oracle')]['median_convergence_s'] == 30.0
+    text = table.markdown()
+    assert '| unicycle | supervisor | 2 | 50.0 % |' in text and 'a lag of 0.0-0.5 s' in text
+    assert 'base_summary' in table.summary_json()
+    # Only holonomic rows: no per-base section.
+    holonomic = sweep.SweepTable([{**r, 'base': 'holonomic'} for r in rows],
+                                 {'controllers': ['supervisor', 'oracle']})
+    assert not holonomic.has_bases() and 'Per base' not in holonomic.markdown()
+    assert 'base_summary' not in holonomic.summary_json()

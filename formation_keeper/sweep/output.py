@@ -1,12 +1,14 @@
 """
 A sweep's output directory: the table, the summary, the JSON and the plots, written together.
 
-``sweep.csv`` (one row per trial and controller: the scenario parameters and the manoeuvre,
-every metric of ``simulate``, ``success``, ``first_reach_time_s``, the response to the
+``sweep.csv`` (one row per trial and controller: the scenario parameters, the manoeuvre and
+the base, every metric of ``simulate``, ``success``, ``first_reach_time_s``, the response to the
 manoeuvres, ``wall_time_s``), ``sweep.parquet`` (if pyarrow is installed), ``summary.md``,
 ``sweep.json`` (the options, the summary, the targets and, with manoeuvres, the per-class
-summary) and the plots ``success_rate.png``, ``convergence_time.png``, ``steady_rms.png``,
-``success_by_parameter.png`` and, with manoeuvres, ``manoeuvre_classes.png``.
+summary; with a base other than holonomic, the per-base summary) and the plots
+``success_rate.png``, ``convergence_time.png``, ``steady_rms.png``,
+``success_by_parameter.png``, with manoeuvres ``manoeuvre_classes.png`` and with more than one
+base ``bases.png``.
 """
 
 from __future__ import annotations

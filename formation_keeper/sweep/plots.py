@@ -2,7 +2,8 @@
 The plots of a sweep: success rates, convergence-time and steady-RMS ECDFs, success by parameter.
 
 With manoeuvres, also the per-class figure: success, steady RMS and the peak after a manoeuvre
-per class and controller.
+per class and controller; with more than one base, the per-base figure: success, steady RMS and
+the convergence time per base and controller.
 
 matplotlib (Agg backend) is imported when :func:`write_plots` runs, not with the module.
 """
@@ -19,8 +20,9 @@ from formation_keeper.sweep.table import SweepTable, wilson_interval
 
 def write_plots(table: SweepTable, out: Path) -> list[Path]:
     """
-    success_rate.png, convergence_time.png, steady_rms.png, success_by_parameter.png, and
-    manoeuvre_classes.png if the table has a class other than straight.
+    success_rate.png, convergence_time.png, steady_rms.png, success_by_parameter.png,
+    manoeuvre_classes.png if the table has a class other than straight, and bases.png if it has
+    more than one base.
     """
     import matplotlib
     matplotlib.use('Agg')
@@ -94,26 +96,47 @@ def write_plots(table: SweepTable, out: Path) -> list[Path]:
         plt.close(fig)
     if table.has_manoeuvres():
         files.append(_class_plot(table, out / 'manoeuvre_classes.png', plt))
+    if len(table.bases()) > 1:
+        files.append(_base_plot(table, out / 'bases.png', plt))
     return files
 
 
 def _class_plot(table: SweepTable, path: Path, plt: Any) -> Path:
     """Per class: success rate (bars), steady RMS and peak after a manoeuvre (box plots)."""
+    return _group_plot(table, path, plt, 'manoeuvre', table.manoeuvres(), table.class_summary(),
+                       ('steady_rms_range_error_m', 'peak_after_manoeuvre_m'),
+                       'peak range error after a manoeuvre (m)',
+                       'by manoeuvre class (values floored at 1e-6 m)')
+
+
+def _base_plot(table: SweepTable, path: Path, plt: Any) -> Path:
+    """Per base: success rate (bars), steady RMS and convergence time (box plots)."""
+    return _group_plot(table, path, plt, 'base', table.bases(), table.base_summary(),
+                       ('steady_rms_range_error_m', 'convergence_time_s'),
+                       'convergence time to the threshold (s)',
+                       'by base (RMS floored at 1e-6 m)')
+
+
+def _group_plot(table: SweepTable, path: Path, plt: Any, key: str, groups: list[str],
+                rows: list[dict[str, Any]], columns: tuple[str, str], third_label: str,
+                title: str) -> Path:
+    """
+    Per group (the values of column ``key``): success rate (bars, from the summary ``rows``),
+    then box plots of ``columns``: the steady RMS, and a second one labelled ``third_label``.
+    """
     names = table.controllers()
-    classes = table.manoeuvres()
-    summary = {(s['manoeuvre'], s['controller']): s for s in table.class_summary()}
+    summary = {(s[key], s['controller']): s for s in rows}
     width = 0.8 / max(len(names), 1)
     colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
     fig, axes = plt.subplots(1, 3, figsize=(5.0 * 3, 4.2))
-    x = np.arange(len(classes))
+    x = np.arange(len(groups))
     for i, c in enumerate(names):
         offset = (i - 0.5 * (len(names) - 1)) * width
-        rates = [100 * summary[(m, c)]['success_rate'] if (m, c) in summary else np.nan
-                 for m in classes]
+        rates = [100 * summary[(g, c)]['success_rate'] if (g, c) in summary else np.nan
+                 for g in groups]
         axes[0].bar(x + offset, rates, width, label=c, color=colors[i % len(colors)])
-        for ax, column in ((axes[1], 'steady_rms_range_error_m'),
-                           (axes[2], 'peak_after_manoeuvre_m')):
-            data = [table.numeric(column, c, m) for m in classes]
+        for ax, column in zip(axes[1:], columns):
+            data = [table.numeric(column, c, **{key: g}) for g in groups]
             data = [np.maximum(v[np.isfinite(v)], 1e-6) for v in data]
             where = [k for k, v in enumerate(data) if v.size]
             if not where:
@@ -129,15 +152,14 @@ def _class_plot(table: SweepTable, path: Path, plt: Any) -> Path:
     axes[0].set_ylabel('success rate (%)')
     axes[1].set_ylabel('steady RMS range error, second half (m)')
     axes[1].axhline(table.meta.get('rms_bound', 0.05), color='k', ls='--', lw=1)
-    axes[2].set_ylabel('peak range error after a manoeuvre (m)')
+    axes[2].set_ylabel(third_label)
     for ax in axes[1:]:
         ax.set_yscale('log')
         ax.grid(True, which='both', axis='y', alpha=0.3)
     for ax in axes:
         ax.set_xticks(x)
-        ax.set_xticklabels(classes)
-    fig.suptitle(f'{table.meta.get("trials", "?")} trials, by manoeuvre class (values '
-                 'floored at 1e-6 m)')
+        ax.set_xticklabels(groups)
+    fig.suptitle(f'{table.meta.get("trials", "?")} trials, {title}')
     handles, labels = axes[0].get_legend_handles_labels()
     fig.legend(handles, labels, loc='lower center', ncol=len(names), fontsize=9)
     fig.tight_layout(rect=(0.0, 0.07, 1.0, 1.0))

@@ -6,8 +6,9 @@ The sweep table and its statistics: per-controller summary, targets, breakdown, 
 summary (success and convergence rates, convergence times, steady RMS), the acceptance
 targets of :mod:`formation_keeper.sweep.targets`, the success rate by quartile of each varied
 parameter, the per-class summary of a sweep with manoeuvres (the same figures and the response
-to the manoeuvres, per class and controller), and the text of ``summary.md`` and
-``sweep.json``; it reads and writes ``sweep.csv`` and writes ``sweep.parquet``.
+to the manoeuvres, per class and controller), the per-base summary of a sweep with bases (the
+same figures per base and controller), and the text of ``summary.md`` and ``sweep.json``; it
+reads and writes ``sweep.csv`` and writes ``sweep.parquet``.
 :func:`wilson_interval` gives the 95 % interval of a success rate.
 """
 
@@ -44,22 +45,34 @@ class SweepTable:
 
     def manoeuvres(self) -> list[str]:
         """Manoeuvre classes in the table, in the order they were asked for."""
-        asked = list(self.meta.get('manoeuvres', ()))
-        seen = {r['manoeuvre'] for r in self.rows if r.get('manoeuvre')}
+        return self._classes('manoeuvre', 'manoeuvres')
+
+    def bases(self) -> list[str]:
+        """Bases in the table, in the order they were asked for."""
+        return self._classes('base', 'bases')
+
+    def _classes(self, column: str, asked_key: str) -> list[str]:
+        """The values of a class column, in the order ``meta[asked_key]`` asked for them."""
+        asked = list(self.meta.get(asked_key, ()))
+        seen = {r[column] for r in self.rows if r.get(column)}
         return [m for m in asked if m in seen] + sorted(seen - set(asked))
 
     def column(self, name: str, controller: str | None = None,
-               manoeuvre: str | None = None) -> list[Any]:
-        """The values of one column (of one controller's rows, of one class), in trial order."""
+               manoeuvre: str | None = None, base: str | None = None) -> list[Any]:
+        """
+        The values of one column (of one controller's rows, of one class, of one base), in
+        trial order.
+        """
         return [r.get(name) for r in self.rows
                 if (controller is None or r['controller'] == controller)
-                and (manoeuvre is None or r.get('manoeuvre') == manoeuvre)]
+                and (manoeuvre is None or r.get('manoeuvre') == manoeuvre)
+                and (base is None or r.get('base') == base)]
 
     def numeric(self, name: str, controller: str | None = None,
-                manoeuvre: str | None = None) -> FloatArray:
+                manoeuvre: str | None = None, base: str | None = None) -> FloatArray:
         """A numeric column as floats (None -> NaN)."""
         return np.array([math.nan if v is None or v == '' else float(v)
-                         for v in self.column(name, controller, manoeuvre)], dtype=float)
+                         for v in self.column(name, controller, manoeuvre, base)], dtype=float)
 
     def summary(self) -> list[dict[str, Any]]:
         """Per controller: trials, success and convergence rates, convergence times, RMS."""
@@ -92,14 +105,20 @@ class SweepTable:
                 out.append(entry)
         return out
 
-    def _statistics(self, c: str, manoeuvre: str | None = None) -> dict[str, Any]:
-        """The :meth:`summary` figures of controller ``c`` (on the trials of one class)."""
-        success = np.array([bool(v) for v in self.column('success', c, manoeuvre)])
-        conv = self.numeric('convergence_time_s', c, manoeuvre)
+    def base_summary(self) -> list[dict[str, Any]]:
+        """Per base and controller: the figures of :meth:`summary`."""
+        return [{'base': b, **stats} for b in self.bases() for c in self.controllers()
+                if (stats := self._statistics(c, base=b))['trials']]
+
+    def _statistics(self, c: str, manoeuvre: str | None = None,
+                    base: str | None = None) -> dict[str, Any]:
+        """The :meth:`summary` figures of controller ``c`` (on the trials of one class, base)."""
+        success = np.array([bool(v) for v in self.column('success', c, manoeuvre, base)])
+        conv = self.numeric('convergence_time_s', c, manoeuvre, base)
         censored = np.where(np.isnan(conv), math.inf, conv)
-        rms = self.numeric('steady_rms_range_error_m', c, manoeuvre)
+        rms = self.numeric('steady_rms_range_error_m', c, manoeuvre, base)
         finite = conv[~np.isnan(conv)]
-        reach = self.numeric('first_reach_time_s', c, manoeuvre)
+        reach = self.numeric('first_reach_time_s', c, manoeuvre, base)
         return {
             'controller': c, 'trials': int(success.size),
             'success_rate': float(success.mean()) if success.size else math.nan,
@@ -110,11 +129,15 @@ class SweepTable:
             'median_first_reach_s': _median(reach[~np.isnan(reach)]),
             'median_steady_rms_m': _median(rms[~np.isnan(rms)]),
             'p95_steady_rms_m': _percentile(rms[~np.isnan(rms)], 95),
-            'errors': int(sum(1 for v in self.column('error', c, manoeuvre) if v))}
+            'errors': int(sum(1 for v in self.column('error', c, manoeuvre, base) if v))}
 
     def has_manoeuvres(self) -> bool:
         """Whether the table has a class other than ``straight`` (its per-class section)."""
         return bool(set(self.manoeuvres()) - {'straight'})
+
+    def has_bases(self) -> bool:
+        """Whether the table has a base other than ``holonomic`` (its per-base section)."""
+        return bool(set(self.bases()) - {'holonomic'})
 
     def paired_ratio(self, numerator: str, denominator: str) -> float:
         """Median over trials of conv. time ratio (non-converged = inf; NaN if none)."""
@@ -186,18 +209,8 @@ class SweepTable:
                  f'inside the threshold for at least the last {100 * SETTLED_FRACTION:.0f} % '
                  f'of the run, and steady RMS <= {meta.get("rms_bound", "?")} m; '
                  f'{meta.get("wall_time_s", 0.0):.0f} s wall on {meta.get("workers", "?")}.', '',
-                 '| controller | trials | success | converged | median conv. (s) | '
-                 'p95 conv. (s) | median conv., all (s) | median first reach (s) | '
-                 'median steady RMS (m) | p95 steady RMS (m) | errors |',
-                 '| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |']
-        for s in self.summary():
-            lines.append(
-                f'| {s["controller"]} | {s["trials"]} | {100 * s["success_rate"]:.1f} % | '
-                f'{100 * s["converged_rate"]:.1f} % | {_fmt(s["median_convergence_s"])} | '
-                f'{_fmt(s["p95_convergence_s"])} | {_fmt(s["median_convergence_all_s"])} | '
-                f'{_fmt(s["median_first_reach_s"])} | '
-                f'{_fmt(s["median_steady_rms_m"], 4)} | {_fmt(s["p95_steady_rms_m"], 4)} | '
-                f'{s["errors"]} |')
+                 *_summary_header()]
+        lines += [_summary_row(s) for s in self.summary()]
         lines += ['', 'Convergence time: when the error enters the threshold for good; median '
                   'and p95 of the converged runs, and "all" counting a run that never converged '
                   'as infinitely slow. First reach: when the error first enters the threshold '
@@ -221,6 +234,8 @@ class SweepTable:
             lines.append('')
         if self.has_manoeuvres():
             lines += self.class_markdown()
+        if self.has_bases():
+            lines += self.base_markdown()
         return '\n'.join(lines)
 
     def class_markdown(self) -> list[str]:
@@ -249,12 +264,29 @@ class SweepTable:
         lines.append('')
         return lines
 
+    def base_markdown(self) -> list[str]:
+        """The per-base section of summary.md (:meth:`base_summary`), as lines."""
+        lag = self.meta.get('base_lag', ('?', '?'))
+        acceleration = self.meta.get('base_acceleration', ('?', '?'))
+        lines = ['## Per base', '',
+                 'Bases drawn from: ' + ', '.join(self.meta.get('bases', ())) + '. A unicycle '
+                 'has its tag on the axle or 0.1-0.3 m ahead (column tag_x), a lag of '
+                 f'{lag[0]}-{lag[1]} s and an acceleration limit of {acceleration[0]}-'
+                 f'{acceleration[1]} m/s^2, known to the supervisor; a holonomic base is the '
+                 "paper's point. The baselines drive the same base.", '',
+                 *_summary_header('base')]
+        lines += [_summary_row(s, 'base') for s in self.base_summary()]
+        lines.append('')
+        return lines
+
     def summary_json(self) -> str:
         """sweep.json: what produced the table, the per-controller summary and the targets."""
         meta = {**self.meta, 'summary': self.summary(),
                 'requirements': [list(r) for r in self.requirements()]}
         if self.has_manoeuvres():
             meta['class_summary'] = self.class_summary()
+        if self.has_bases():
+            meta['base_summary'] = self.base_summary()
         return json.dumps(meta, indent=2, default=str) + '\n'
 
     def write_csv(self, path: Path) -> Path:
@@ -276,7 +308,8 @@ class SweepTable:
         data = {k: [r.get(k) for r in self.rows] for k in COLUMNS}
         for k in ('convergence_time_s', 'first_reach_time_s', 'steady_rms_range_error_m',
                   'wall_time_s', 'speed_mps', 'radius_m', 'turn_deg', 'period_s', 'stop_s',
-                  'peak_after_manoeuvre_m', 'recovery_time_s'):
+                  'peak_after_manoeuvre_m', 'recovery_time_s', 'tag_x', 'base_lag_s',
+                  'base_acceleration'):
             data[k] = [None if v is None else float(v) for v in data[k]]
         pq.write_table(pa.table(data), path)
         return path
@@ -304,6 +337,24 @@ def _parse(key: str, value: str) -> Any:
     number = float(value)
     return int(number) if key in ('trial', 'seed', 'switches', 'gated_samples',
                                   'manoeuvres_counted') else number
+
+
+def _summary_header(*first: str) -> list[str]:
+    """The header of a table of :meth:`SweepTable.summary` rows, after the columns ``first``."""
+    names = [*first, 'controller', 'trials', 'success', 'converged', 'median conv. (s)',
+             'p95 conv. (s)', 'median conv., all (s)', 'median first reach (s)',
+             'median steady RMS (m)', 'p95 steady RMS (m)', 'errors']
+    return ['| ' + ' | '.join(names) + ' |', '| ' + ' | '.join('---' for _ in names) + ' |']
+
+
+def _summary_row(s: dict[str, Any], *first: str) -> str:
+    """One row of that table: the summary figures ``s``, after its values of ``first``."""
+    cells = [*(str(s[k]) for k in first), s['controller'], str(s['trials']),
+             f'{100 * s["success_rate"]:.1f} %', f'{100 * s["converged_rate"]:.1f} %',
+             _fmt(s['median_convergence_s']), _fmt(s['p95_convergence_s']),
+             _fmt(s['median_convergence_all_s']), _fmt(s['median_first_reach_s']),
+             _fmt(s['median_steady_rms_m'], 4), _fmt(s['p95_steady_rms_m'], 4), str(s['errors'])]
+    return '| ' + ' | '.join(cells) + ' |'
 
 
 def _median(values: FloatArray) -> float:
