@@ -283,6 +283,22 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
 
     Accepts ``node: {ros__parameters: {...}}`` sections (with an optional namespace level or
     the ``/**`` wildcard). Raises :class:`FormationKeeperError` with the path on any problem.
+    Sections of one node name in several namespaces are merged (in file order);
+    :func:`load_params_sections` keeps them apart.
+    """
+    out: dict[str, dict[str, Any]] = {}
+    for key, params in load_params_sections(path):
+        out.setdefault(key.strip('/').split('/')[-1], {}).update(params)
+    return out
+
+
+def load_params_sections(path: str | Path) -> list[tuple[str, dict[str, Any]]]:
+    """
+    Every ``ros__parameters`` section of a ROS 2 parameters file, with its node path.
+
+    The path joins the keys above the section with ``/`` as written (``/f1/supervisor``,
+    ``/**/neighbor_sim``, ``f1/supervisor`` for a nested ``f1: {supervisor: ...}``), in file
+    order. Raises :class:`FormationKeeperError` with the path on any problem.
     """
     import yaml
 
@@ -295,7 +311,7 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
         raise FormationKeeperError(f'{p}: not valid YAML ({exc})') from None
     if not isinstance(raw, dict):
         raise FormationKeeperError(f'{p}: expected a mapping of node names to sections')
-    out: dict[str, dict[str, Any]] = {}
+    out: list[tuple[str, dict[str, Any]]] = []
 
     def walk(prefix: str, node: Mapping[str, Any]) -> None:
         for key, value in node.items():
@@ -305,10 +321,9 @@ def load_params_file(path: str | Path) -> dict[str, dict[str, Any]]:
                 params = value['ros__parameters'] or {}
                 if not isinstance(params, dict):
                     raise FormationKeeperError(f'{p}: {key}.ros__parameters is not a mapping')
-                name = str(key).strip('/').split('/')[-1]
-                out.setdefault(name, {}).update(params)
+                out.append((f'{prefix}/{key}' if prefix else str(key), params))
             else:
-                walk(f'{prefix}/{key}', value)
+                walk(f'{prefix}/{key}' if prefix else str(key), value)
 
     walk('', raw)
     if not out:
