@@ -50,6 +50,7 @@ def cmd_simulate(args: argparse.Namespace) -> int:
 
     from formation_keeper.analysis.plots import plot_run
     from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.formation import formation_sections
     from formation_keeper.core.simulate import simulate
     from formation_keeper.core.supervisor import Supervisor
 
@@ -58,6 +59,9 @@ def cmd_simulate(args: argparse.Namespace) -> int:
                                    f'{args.duration}')
     if not args.threshold > 0:
         raise FormationKeeperError(f'--threshold must be positive (m), got {args.threshold}')
+    formation = formation_sections(args.config)
+    if formation is not None:
+        return _simulate_formation(args, formation)
     sf = ScenarioFile.load(args.config)
     scenario = sf.scenario if args.seed is None else dataclasses.replace(sf.scenario,
                                                                          seed=args.seed)
@@ -97,6 +101,44 @@ def cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _simulate_formation(args: argparse.Namespace, sections: Any) -> int:
+    """``simulate`` of a formation file: every follower's loop (core/formation_sim.py)."""
+    from formation_keeper.analysis.plots import plot_formation
+    from formation_keeper.core.formation import formation_from_sections
+    from formation_keeper.core.formation_sim import simulate_formation
+
+    if args.dwell_bound:
+        raise FormationKeeperError('--dwell-bound is for single-agent files (a formation '
+                                   'has one bound per follower)')
+    try:
+        formation = formation_from_sections(sections)
+    except FormationKeeperError as exc:
+        raise FormationKeeperError(f'{args.config}: {exc}') from None
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    started = time.perf_counter()
+    result = simulate_formation(formation, args.duration, seed=args.seed,
+                                threshold=args.threshold)
+    elapsed = time.perf_counter() - started
+    metrics = dict(result.metrics)
+    metrics['formation']['real_time_factor'] = args.duration / max(elapsed, 1e-9)
+    (out / 'metrics.json').write_text(json.dumps(metrics, indent=2) + '\n')
+    series = out / ('timeseries.npz' if args.format == 'npz' else 'timeseries.csv')
+    _write_table(series, result.columns())
+    total = metrics['formation']
+    conv = total['convergence_time_s']
+    png = plot_formation(out / 'plot.png', result, args.threshold,
+                         title=f'{Path(args.config).name}: {total["followers_converged"]} of '
+                               f'{total["followers"]} followers converged; the formation '
+                               + ('did not' if conv is None else f'in {conv:.2f} s'))
+    for name, m in metrics['followers'].items():
+        print(f'{name}: {_metrics_line(m)}')
+    print(f'formation (worst follower): {_metrics_line(total)}; slowest '
+          f'{total["slowest_follower"]}; {total["real_time_factor"]:.0f}x real time')
+    print(f'wrote {out / "metrics.json"}, {series}, {png}')
+    return 0
+
+
 def cmd_params(args: argparse.Namespace) -> int:
     """Print the parameter tables (Markdown) that the README carries."""
     from formation_keeper.core.config import NEIGHBOR_SIM_NODE_PARAMETERS, SUPERVISOR_PARAMETERS
@@ -120,6 +162,8 @@ def cmd_params(args: argparse.Namespace) -> int:
             raise FormationKeeperError(
                 f'the {args.node} parameters need rclpy and its message packages: '
                 f'{exc}') from None
+    elif args.node == 'formation':
+        from formation_keeper.core.formation import FORMATION_PARAMETERS as specs
     else:
         specs = NEIGHBOR_SIM_NODE_PARAMETERS
     print(parameter_table(specs))
@@ -217,7 +261,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest='command', required=True, metavar='COMMAND')
 
     p = sub.add_parser('simulate', help='run a headless scenario, write metrics, series, plot')
-    p.add_argument('config', help='scenario parameters file (neighbor_sim + supervisor)')
+    p.add_argument('config', help='scenario parameters file (neighbor_sim + supervisor), or '
+                                  'a formation file (neighbor_sim with follower_names + one '
+                                  '/<follower>/supervisor section each)')
     p.add_argument('--duration', type=float, default=60.0, help='simulated seconds (60)')
     p.add_argument('--out', required=True, help='output directory')
     p.add_argument('--threshold', type=float, default=0.05,
@@ -231,7 +277,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
     p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'recorder',
-                                    'range_adapter'))
+                                    'range_adapter', 'formation'))
     p.set_defaults(func=cmd_params)
 
     p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')

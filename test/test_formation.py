@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import copy
 import dataclasses
+import json
 from pathlib import Path
 import re
+import subprocess
+import sys
 from typing import Any
 
 import numpy as np
@@ -253,3 +256,32 @@ def test_six_robots_on_their_arc() -> None:
     assert total['converged'] and total['convergence_time_s'] < 35.0, res.metrics
     fine = simulate_formation(load_formation(SIX), 45.0, threshold=0.30)
     assert not fine.metrics['formation']['converged']
+
+
+def test_cli_simulates_a_formation_file(tmp_path: Path) -> None:
+    """formation-keeper simulate detects a formation file: metrics, series, plot."""
+    out = tmp_path / 'run'
+    proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'simulate', str(SIX),
+                           '--duration', '3', '--out', str(out), '--format', 'npz'],
+                          capture_output=True, text=True, cwd=ROOT, timeout=120)
+    assert proc.returncode == 0, proc.stderr
+    metrics = json.loads((out / 'metrics.json').read_text())
+    assert set(metrics['followers']) == {'f1', 'f2', 'f3'}
+    assert metrics['formation']['followers'] == 3
+    series = np.load(out / 'timeseries.npz')
+    assert {'x_l1', 'x_f3', 'range_error_f2', 'range_true_f3_f1', 'formation_error'} <= set(
+        series.files)
+    assert (out / 'plot.png').stat().st_size > 10_000
+    assert 'f3:' in proc.stdout and 'formation (worst follower)' in proc.stdout
+
+
+def test_cli_names_the_parameter_of_a_bad_formation_file(tmp_path: Path) -> None:
+    raw = yaml.safe_load(SIX.read_text())
+    raw['/f2/supervisor']['ros__parameters']['neighbor_names'] = ['l1', 'f2', 'f1']
+    bad = tmp_path / 'bad.yaml'
+    bad.write_text(yaml.safe_dump(raw))
+    proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'simulate', str(bad),
+                           '--duration', '1', '--out', str(tmp_path / 'o')],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert proc.returncode == 2
+    assert "'/f2/supervisor.neighbor_names'" in proc.stderr and 'Traceback' not in proc.stderr

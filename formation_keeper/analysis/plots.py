@@ -62,6 +62,11 @@ def plot_run(path: str | Path, t: FloatArray, agent0: FloatArray, neighbors: Flo
     ax_err.grid(alpha=0.3, which='both')
     if speed is not None:
         ax_speed.plot(t, speed, lw=1.0, color=colors[3 % len(colors)])
+    return _finish(plt, fig, ax_speed, path, title)
+
+
+def _finish(plt: Any, fig: Any, ax_speed: Any, path: str | Path, title: str) -> Path:
+    """Label the speed axis (the bottom right one), add the title, write the PNG."""
     ax_speed.set_xlabel('t [s]')
     ax_speed.set_ylabel('command speed [m/s]')
     ax_speed.grid(alpha=0.3)
@@ -174,3 +179,57 @@ def plot_analysis(path: str | Path, t: FloatArray, err: FloatArray, agent0: Floa
     fig.savefig(out, dpi=100)
     plt.close(fig)
     return out
+
+
+def plot_formation(path: str | Path, result: Any, threshold: float | None = None,
+                   title: str = '') -> Path:
+    """
+    Write the PNG of a formation's run (:class:`~formation_keeper.core.formation_sim.
+    FormationResult`): every trajectory (left: leaders thin, followers thick from their start
+    squares, their targets' last places crosses, each follower's links at the end dotted),
+    every follower's range-error norm and the worst one on a log axis (top right), and every
+    follower's command speed (bottom right).
+    """
+    plt = _pyplot()
+    fig = plt.figure(figsize=(14, 7), constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.3])
+    ax_traj = fig.add_subplot(grid[:, 0])
+    ax_err = fig.add_subplot(grid[0, 1])
+    ax_speed = fig.add_subplot(grid[1, 1], sharex=ax_err)
+    formation = result.formation
+    for i, name in enumerate(formation.leader_names):
+        line, = ax_traj.plot(result.leaders[:, i, 0], result.leaders[:, i, 1], '-', lw=0.9,
+                             color='grey')
+        ax_traj.plot(*result.leaders[-1, i], 'o', color='grey')
+        ax_traj.annotate(name, result.leaders[-1, i], fontsize=8, xytext=(3, 3),
+                         textcoords='offset points')
+    ax_traj.plot([], [], '-', color='grey', lw=0.9, label='leaders')
+    t = result.t
+    for k, f in enumerate(formation.followers):
+        xy = result.followers[:, k]
+        line, = ax_traj.plot(xy[:, 0], xy[:, 1], '-', lw=1.5, label=f.name)
+        color = line.get_color()
+        ax_traj.plot(*xy[0], 's', color=color)
+        ax_traj.plot(*xy[-1], 'o', color=color)
+        ax_traj.plot(*result.targets[-1, k], 'x', color=color, ms=8)
+        for nb in result.neighbors[k][-1]:
+            ax_traj.plot([xy[-1, 0], nb[0]], [xy[-1, 1], nb[1]], ':', color=color, lw=0.8)
+        ax_err.semilogy(t, np.maximum(result.range_error[:, k], 1e-12), lw=1.0, color=color,
+                        label=f.name)
+        ax_speed.plot(t, np.hypot(result.velocity[:, k, 0], result.velocity[:, k, 1]), lw=0.9,
+                      color=color, label=f.name)
+    ax_err.semilogy(t, np.maximum(result.formation_error, 1e-12), lw=0.8, color='black',
+                    ls='--', label='worst follower')
+    if threshold is not None:
+        ax_err.axhline(threshold, color='green', ls='--', lw=0.9, label=f'{threshold} m')
+    ax_traj.set_aspect('equal', adjustable='datalim')
+    ax_traj.set_xlabel('x [m]')
+    ax_traj.set_ylabel('y [m]')
+    ax_traj.set_title('trajectories (world frame; x: targets at the end)')
+    ax_traj.legend(loc='best', fontsize=8)
+    ax_traj.grid(alpha=0.3)
+    ax_err.set_ylabel('range-error norm [m]')
+    ax_err.set_title("each follower's sqrt(sum (|x_i - x_f| - d_i)^2), log")
+    ax_err.legend(loc='upper right', fontsize=8, ncol=2)
+    ax_err.grid(alpha=0.3, which='both')
+    return _finish(plt, fig, ax_speed, path, title)
