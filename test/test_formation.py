@@ -285,3 +285,20 @@ def test_cli_names_the_parameter_of_a_bad_formation_file(tmp_path: Path) -> None
                           capture_output=True, text=True, cwd=ROOT, timeout=60)
     assert proc.returncode == 2
     assert "'/f2/supervisor.neighbor_names'" in proc.stderr and 'Traceback' not in proc.stderr
+
+
+def test_readme_formation_table_is_generated_from_the_code() -> None:
+    """The README's follower_* table equals `formation-keeper params formation`."""
+    readme = (ROOT / 'README.md').read_text()
+    block = re.search(r'<!-- params:formation -->\n(.*?)\n<!-- /params:formation -->', readme,
+                      re.S)
+    assert block, 'README has no params:formation block'
+    proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'params', 'formation'],
+                          capture_output=True, text=True, cwd=ROOT, timeout=60, check=True)
+    assert block.group(1).strip() == proc.stdout.strip()
+
+
+def test_single_agent_tools_refuse_a_formation_file() -> None:
+    """ScenarioFile (launch, sweep, bench) says what a formation file is instead of merging."""
+    with pytest.raises(FormationKeeperError, match='formation file'):
+        ScenarioFile.load(SIX)
