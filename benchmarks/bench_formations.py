@@ -30,7 +30,11 @@ uniform direction, default supervisors. A trial succeeds when every follower is 
 the end of the ``--duration`` (180 s) run (the formation's convergence time exists). Writes
 ``formations.csv`` (one row per trial, the worst follower described) and ``summary.md``, and
 prints the success rate and the failures. Trial ``i`` draws from
-``numpy.random.default_rng([seed, i])``: the same formation whatever ``--jobs``.
+``numpy.random.default_rng([seed, i])``: the same formation whatever ``--jobs``. Variants:
+``--neighbours LO HI`` (neighbours per follower), ``--two-start LO HI`` (the start distance of
+the followers with two neighbours, the same draw rescaled) and ``--bearing-condition C`` (a
+follower's bearings to its neighbours spread at least that much, see
+:data:`BEARING_CONDITION`).
 """
 
 from __future__ import annotations
@@ -66,11 +70,12 @@ TARGET_RADIUS = (1.5, 6.0)
 DESIRED = (1.0, 10.0)
 SEPARATION = 1.0
 MIN_CONDITION = 0.2
-#: sigma_min / sigma_max of the unit vectors from a follower's neighbours to its target: how
-#: well its place is fixed by theirs (the error of a neighbour's position moves the target by up
-#: to 1 / sigma_min times it). Not a condition on G for three neighbours (eq. 13 does not
-#: depend on the target).
-BEARING_CONDITION = 0.2
+#: Least sigma_min / sigma_max of the unit vectors from a follower's neighbours to its target
+#: (``--bearing-condition``): how well its place is fixed by theirs (an error of a neighbour's
+#: position moves the target by up to 1 / sigma_min times it); eq. 13 does not depend on the
+#: target, so the condition on G does not bound it for three neighbours. 0 (any) by default:
+#: 0.2 was measured to change the sweep's success by one trial (docs/benchmarks.md Sec. 7).
+BEARING_CONDITION = 0.0
 START = (2.0, 15.0)
 SPEED_MAX = 0.4
 NOISE = 0.05
@@ -136,14 +141,16 @@ def _condition(matrix: np.ndarray) -> float:
 
 
 def random_sections(rng: np.random.Generator, bearing_condition: float = BEARING_CONDITION,
-                    two_start: tuple[float, float] | None = None
+                    two_start: tuple[float, float] | None = None,
+                    neighbours: tuple[int, int] = NEIGHBOURS
                     ) -> tuple[list[tuple[str, dict[str, Any]]], dict[str, Any]]:
     """
     The sections of one random formation (module docstring) and what describes it.
 
     ``bearing_condition``: the least :data:`BEARING_CONDITION` a follower's place may have (0:
     any). ``two_start``: the start distance range of followers with two neighbours (the same
-    draw, rescaled from :data:`START`), None: :data:`START`.
+    draw, rescaled from :data:`START`), None: :data:`START`. ``neighbours``: the range of a
+    follower's neighbour count (:data:`NEIGHBOURS`).
     """
     agents = int(rng.integers(AGENTS[0], AGENTS[1] + 1))
     shape, _ = random_triangle(rng)
@@ -154,7 +161,7 @@ def random_sections(rng: np.random.Generator, bearing_condition: float = BEARING
     followers: list[dict[str, Any]] = []
     while len(places) < agents:
         name = f'f{len(followers) + 1}'
-        count = int(rng.integers(NEIGHBOURS[0], NEIGHBOURS[1] + 1))
+        count = int(rng.integers(neighbours[0], neighbours[1] + 1))
         pick = rng.choice(len(places), size=count, replace=False)
         nb = np.array([places[i] for i in pick])
         radius = rng.uniform(*TARGET_RADIUS)
@@ -206,13 +213,13 @@ def random_sections(rng: np.random.Generator, bearing_condition: float = BEARING
     return sections, info
 
 
-def run_random(task: tuple[int, int, float, float, tuple[float, float] | None]
-               ) -> dict[str, Any]:
+def run_random(task: tuple[int, int, float, float, tuple[float, float] | None,
+                           tuple[int, int]]) -> dict[str, Any]:
     """One random formation's run: a row describing it and its worst follower."""
-    seed, index, duration, bearing_condition, two_start = task
+    seed, index, duration, bearing_condition, two_start, neighbours = task
     limit_blas_threads()
     sections, info = random_sections(np.random.default_rng([seed, index]), bearing_condition,
-                                     two_start)
+                                     two_start, neighbours)
     row: dict[str, Any] = {'trial': index, 'agents': info['agents'],
                            'followers': info['agents'] - 3, 'speed_mps': info['speed_mps'],
                            'two_neighbour_followers': info['two_neighbour_followers'],
@@ -247,8 +254,8 @@ def cmd_sweep(args: argparse.Namespace) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     two = tuple(args.two_start) if args.two_start else None
-    tasks = [(args.seed, i, args.duration, args.bearing_condition, two)
-             for i in range(args.trials)]
+    tasks = [(args.seed, i, args.duration, args.bearing_condition, two,
+              (args.neighbours[0], args.neighbours[1])) for i in range(args.trials)]
     rows: list[dict[str, Any]] = []
     started = time.perf_counter()
     with Pool(args.jobs) as pool:
@@ -278,7 +285,8 @@ def _summary(rows: list[dict[str, Any]], args: argparse.Namespace, wall: float) 
     conv = np.array([r['convergence_time_s'] for r in ok], dtype=float)
     lines = [f'# {len(rows)} random formations (seed {args.seed}, {args.duration:g} s, '
              f'{wall:.0f} s wall on {args.jobs} processes)', '',
-             f'bearing condition >= {args.bearing_condition:g}; followers with two neighbours '
+             f'{args.neighbours[0]}-{args.neighbours[1]} neighbours per follower; bearing '
+             f'condition >= {args.bearing_condition:g}; followers with two neighbours '
              'start ' + ('%g-%g m' % tuple(args.two_start) if args.two_start
                          else '%g-%g m' % START) + ' from their targets', '',
              f'success (every follower under 5 cm to the end): {len(ok)}/{len(rows)} = '
@@ -338,6 +346,8 @@ def main() -> int:
     p.add_argument('--out', default='formations_sweep')
     p.add_argument('--bearing-condition', type=float, default=BEARING_CONDITION,
                    help=f'least bearing condition of a follower ({BEARING_CONDITION}; 0: any)')
+    p.add_argument('--neighbours', type=int, nargs=2, default=list(NEIGHBOURS),
+                   metavar=('LO', 'HI'), help='neighbours per follower (2 3)')
     p.add_argument('--two-start', type=float, nargs=2, default=None, metavar=('LO', 'HI'),
                    help='start distance range of the followers with two neighbours (m)')
     p.set_defaults(func=cmd_sweep)
