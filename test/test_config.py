@@ -175,3 +175,12 @@ def test_loaders_refuse_a_bad_geometry_before_running(tmp_path: Path) -> None:
     with pytest.raises(ConfigError, match='nominal_neighbor_positions'):
         BaseScenario.from_file(bad)   # ... the geometry is not
     assert run_launch(bad, 1.0, None, False) == EXIT_BAD_CONFIG
+
+
+def test_scenario_file_overrides_win_over_the_file() -> None:
+    """Overrides per section replace the file's values (and are validated like them)."""
+    f = ScenarioFile.load('config/default.yaml', {'supervisor': {'max_speed': 1.25},
+                                                  'neighbor_sim': {'seed': 7}})
+    assert f.supervisor.max_speed == 1.25 and f.scenario.seed == 7
+    with pytest.raises(ConfigError, match='base_type'):
+        ScenarioFile.load('config/default.yaml', {'supervisor': {'base_type': 'tank'}})

@@ -755,10 +755,10 @@ class ScenarioFile:
         for section in ('neighbor_sim', 'supervisor'):
             if section not in raw:
                 raise FormationKeeperError(f'{path}: no {section!r} section')
+            raw[section] = {**raw[section], **((overrides or {}).get(section, {}))}
         if 'follower_names' in raw['neighbor_sim']:
             raise FormationKeeperError(f'{path}: a formation file (follower_names): '
                                        '`formation-keeper simulate` runs it; this tool takes '
                                        'a single-agent file')
-            raw[section] = {**raw[section], **((overrides or {}).get(section, {}))}
         return cls(ScenarioConfig.from_params(raw['neighbor_sim']),
                    SupervisorConfig.from_params(raw['supervisor']), raw)
