@@ -13,15 +13,40 @@ from typing import Any, Callable, Iterator
 REPO = Path(__file__).resolve().parents[1]
 
 
-def pick_test_domain(env_var: str, candidates: tuple[int, ...]) -> int:
-    """The test module's ROS domain: ``$env_var``, else the first unused of ``candidates``."""
+# Test modules draw their ROS domains from this range, apart from the launcher's 60-100 (its
+# runs in the tests pick there): one drawn at random, never one this process handed out before
+# or one in which a participant is seen on this machine. Two test runs at once (a fresh-clone
+# CI run beside a developer's) thus meet on a domain with a chance of a few percent per module
+# instead of always, as when every run took each module's first free fixed candidate at import.
+TEST_DOMAINS = range(101, 201)
+_handed_out: set[int] = set()
+
+
+def pick_test_domain(env_var: str, candidates: tuple[int, ...] = ()) -> int:
+    """
+    The test module's ROS domain: ``$env_var`` if set, else a random free one.
+
+    ``candidates`` (optional) are tried first, in random order, before the rest of
+    :data:`TEST_DOMAINS`.
+    """
     if os.environ.get(env_var):
         return int(os.environ[env_var])
+    import random
     try:
-        from formation_keeper.launcher import pick_domain_from
-    except ImportError:
-        return candidates[0]
-    return pick_domain_from(candidates)
+        from formation_keeper.launcher import domain_in_use
+    except ImportError:   # pragma: no cover - the package is importable wherever tests run
+        def domain_in_use(domain: int) -> bool:
+            return False
+    rng = random.Random()
+    first = [d for d in candidates if d not in _handed_out]
+    rest = [d for d in TEST_DOMAINS if d not in _handed_out and d not in candidates]
+    rng.shuffle(first)
+    rng.shuffle(rest)
+    for domain in first + rest:
+        if not domain_in_use(domain):
+            _handed_out.add(domain)
+            return domain
+    raise RuntimeError(f'no free ROS domain for the tests in {TEST_DOMAINS}; set {env_var}')
 
 
 def node_environment(domain: int) -> dict[str, str]:

@@ -27,7 +27,7 @@ from formation_keeper.nodes.player import play
 from formation_keeper.nodes.qos import qos_from_rclpy, qos_to_rclpy
 
 pytestmark = pytest.mark.ros
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_PLAY', (84, 87, 90))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_PLAY')
 PREFIX = f'/fk_play_{os.getpid()}'
 T0 = 1_700_000_000_000_000_000
 SPACING = 0.05  # seconds between recorded Twist messages

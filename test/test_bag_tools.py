@@ -6,7 +6,6 @@ bad inputs get one clear line and a non-zero exit.
 from __future__ import annotations
 
 import json
-import os
 from pathlib import Path
 import subprocess
 import sys
@@ -15,15 +14,13 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from ros_util import node_environment  # noqa: E402
-
-from formation_keeper.launcher import pick_domain_from  # noqa: E402
+from ros_util import node_environment, pick_test_domain  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
 # Simulated seconds of the recorded run.
 RUN_S = 40.0
-DOMAIN_ID = int(os.environ.get('FK_TEST_DOMAIN_ID_BAGTOOLS') or pick_domain_from((44, 47, 50)))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_BAGTOOLS')
 
 
 def _env() -> dict[str, str]:

@@ -26,7 +26,7 @@ from ros_util import (  # noqa: E402
     Spinner,
 )
 
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_BASES', (71, 74, 77))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_BASES')
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
 RANGES = (6.0, 6.5, 7.0)      # far from the desired distances: the robot must move
 TIMEOUT = 60.0

@@ -27,14 +27,13 @@ from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from ros_util import node_environment, Spinner  # noqa: E402
+from ros_util import node_environment, pick_test_domain, Spinner  # noqa: E402
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64  # noqa: E402
 from visualization_msgs.msg import MarkerArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file  # noqa: E402
 from formation_keeper.core.geometry import rotation  # noqa: E402
-from formation_keeper.launcher import pick_domain_from  # noqa: E402
 from formation_keeper.nodes import conversions as conv  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,7 +41,7 @@ CONFIG = REPO / 'config' / 'default.yaml'
 # The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
 # machine uses (another run of the suite may be going on).
 DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_NEIGHBOR_SIM'
-DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((32, 35, 38, 41)))
+DOMAIN_ID = pick_test_domain(DOMAIN_ENV)
 SCENARIO = load_params_file(CONFIG)['neighbor_sim']
 DESIRED = load_params_file(CONFIG)['supervisor']['desired_distances']
 NAMES = tuple(SCENARIO['neighbor_names'])

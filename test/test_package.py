@@ -19,9 +19,10 @@ import sys
 import time
 
 import pytest
+from ros_util import pick_test_domain
 
 ROOT = Path(__file__).resolve().parents[1]
-DOMAIN_ID = '57'
+DOMAIN_ID = str(pick_test_domain('FK_TEST_DOMAIN_ID_PACKAGE'))
 EXECUTABLES = ('supervisor', 'supervisor_lifecycle', 'neighbor_sim', 'recorder', 'range_adapter')
 RESOLVE = ('import os, sys\n'
            'from ament_index_python.packages import get_package_prefix\n'
@@ -97,14 +98,13 @@ def test_installed_supervisor_turns_ranges_into_finite_commands(workspace: Path)
                              cwd=workspace, env=_env(), stdout=subprocess.PIPE,
                              stderr=subprocess.STDOUT, text=True)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
-    os.environ['ROS_DOMAIN_ID'] = DOMAIN_ID
     from geometry_msgs.msg import Twist
     import rclpy
     from rclpy.context import Context
     from rclpy.qos import qos_profile_sensor_data
     from sensor_msgs.msg import Range
     context = Context()
-    rclpy.init(context=context)
+    rclpy.init(context=context, domain_id=int(DOMAIN_ID))
     commands: list[Twist] = []
     try:
         node = rclpy.create_node('feeder', context=context)

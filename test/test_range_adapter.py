@@ -56,7 +56,7 @@ from formation_keeper.nodes.range_mapping import (
     split_path,
 )
 
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RANGE_ADAPTER', (61, 64, 67))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RANGE_ADAPTER')
 ROOT = Path(__file__).resolve().parents[1]
 NAMESPACE = f'/fk_ra_{os.getpid()}'
 TIMEOUT = 45.0

@@ -25,7 +25,7 @@ from ros_util import (  # noqa: E402
     Spinner,
 )
 
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RANGE_QUALITY', (72, 75, 78))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RANGE_QUALITY')
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
 RAW = (6.0, 6.5, 7.0)
 VARIANCES = (0.0025, -1.0, 0.0)

@@ -32,7 +32,7 @@ from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.nodes.recorder import Recorder
 
 pytestmark = pytest.mark.ros
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RECORDER', (83, 86, 89))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_RECORDER')
 PREFIX = f'/fk_rec_{os.getpid()}'
 TYPESTORE = typesys.get_typestore(typesys.Stores.ROS2_JAZZY)
 DISCOVERY_TIMEOUT = 15.0

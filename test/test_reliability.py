@@ -3,12 +3,12 @@ Reliability tests: the real nodes under injected faults (ranges, links, processe
 
 Every test starts its own processes (``python -m formation_keeper.nodes.<exe> --ros-args
 --params-file config/default.yaml``, each in its own process group, killed in ``finally``) on
-this module's ROS domain (``FK_TEST_DOMAIN_ID_RELIABILITY``, else the first unused of 81, 84,
-87, 90, 93) with localhost discovery; the test process joins on a private rclpy ``Context`` and
-hosts the fault proxy (:mod:`faults.proxy`) between ``neighbor_sim`` (ranges remapped to
-``raw/range/<name>``) and the supervisor. The two-host test uses network namespaces joined by a
-veth pair of its own. Long variants are marked ``soak`` (``--run-soak``). The figures each test
-measures are printed (``pytest -s``) and quoted in docs/reliability.md.
+this module's ROS domain (``FK_TEST_DOMAIN_ID_RELIABILITY``, else a free one drawn by
+``ros_util.pick_test_domain``) with localhost discovery; the test process joins on a private
+rclpy ``Context`` and hosts the fault proxy (:mod:`faults.proxy`) between ``neighbor_sim``
+(ranges remapped to ``raw/range/<name>``) and the supervisor. The two-host test uses network
+namespaces joined by a veth pair of its own. Long variants are marked ``soak`` (``--run-soak``).
+The figures each test measures are printed (``pytest -s``) and quoted in docs/reliability.md.
 """
 
 from __future__ import annotations
@@ -37,20 +37,25 @@ from geometry_msgs.msg import PoseStamped, Twist  # noqa: E402
 from rclpy.context import Context  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
-from ros_util import node_environment, private_context, SimClockFeeder, Spinner  # noqa: E402
+from ros_util import (  # noqa: E402
+    node_environment,
+    pick_test_domain,
+    private_context,
+    SimClockFeeder,
+    Spinner,
+)
 from std_msgs.msg import Float64, Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file, ScenarioFile  # noqa: E402
 from formation_keeper.core.simulate import simulate  # noqa: E402
 from formation_keeper.core.types import Status  # noqa: E402
-from formation_keeper.launcher import pick_domain_from  # noqa: E402
 from formation_keeper.nodes import conversions as conv  # noqa: E402
 from formation_keeper.nodes.supervisor import DIAGNOSTIC_NAME  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
 DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_RELIABILITY'
-DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((81, 84, 87, 90, 93)))
+DOMAIN_ID = pick_test_domain(DOMAIN_ENV)
 NAMES = ('n1', 'n2', 'n3')
 STALE_TIMEOUT = 0.5          # default.yaml keeps the default
 CONTROL_PERIOD = 1.0 / 50.0
@@ -625,12 +630,18 @@ def test_process_faults(context: Context, procs: Processes, tmp_path: Path) -> N
         moving = after_watchdog()
         drift = math.hypot(moving[-1][1] - moving[0][1], moving[-1][2] - moving[0][2])
         after = [p for p in mon.poses if p[0] > killed_wall - 0.1]
-        steps = [b[0] for a, b in zip(after, after[1:])
-                 if math.hypot(b[1] - a[1], b[2] - a[2]) > 1e-6]
-        halted = (steps[-1] - killed_wall) if steps else math.nan
+        moves = [(b[0] - killed_wall, math.hypot(b[1] - a[1], b[2] - a[2]))
+                 for a, b in zip(after, after[1:])]
+        moves = [(round(t, 2), round(d, 6)) for t, d in moves if d > 1e-6]
+        halted = moves[-1][0] if moves else math.nan
         assert last_cmd < killed + 0.05
         assert drift < 0.01, drift
-        assert halted < 10.0, halted     # stopped, if late on a loaded machine
+        # Stopped, if late on a loaded machine. A second publisher of the poses or commands
+        # (a process of another test run on this domain) would make this fail: say so.
+        assert halted < 10.0, (
+            f'last moved {halted:.2f} s after the kill; publishers of truth/agent0: '
+            f'{mon.node.count_publishers("truth/agent0")}, of cmd_vel: '
+            f'{mon.node.count_publishers("cmd_vel")}; the last moves (s, m): {moves[-8:]}')
         sup = procs.start('supervisor', _node_argv('supervisor', params=SUPERVISOR_FLAGS))
         restarted = time.monotonic()
         took = mon.wait_converged()
@@ -755,7 +766,7 @@ RECORDER_DONE = re.compile(r'(/\S+): received (\d+), written (\d+), dropped (\d+
 
 def _load(procs: Processes, stacks: int, seconds: float, tmp_path: Path,
           max_mean_tick: float | None) -> None:
-    domain = pick_domain_from((94, 95, 96, 97, 98))
+    domain = pick_test_domain('FK_TEST_DOMAIN_ID_RELIABILITY_LOAD')
     env = _environment(domain)
     config = str(CONFIG)     # its /**/ keys match the nodes in every namespace
     bag = tmp_path / 'load_bag'

@@ -58,7 +58,7 @@ from formation_keeper.nodes.supervisor import DIAGNOSTIC_NAME  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_CONTROL', (52, 55, 58))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_CONTROL')
 NAMESPACE = f'/fk_ctl_{os.getpid()}'
 NAMES = ('n1', 'n2', 'n3')
 # The default scenario's geometry at t = 0 (config/default.yaml, neighbor_sim section).

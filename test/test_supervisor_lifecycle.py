@@ -49,7 +49,7 @@ from formation_keeper.nodes import conversions as conv  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
-DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_LIFECYCLE', (71, 74, 77))
+DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_ID_LIFECYCLE')
 NAMESPACE = f'/fk_lc_{os.getpid()}'
 RANGES = (5.8, 9.4, 8.3)      # a fixed geometry: agent 0 keeps being commanded
 TIMEOUT = 45.0

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 import math
-import os
 from pathlib import Path
 import signal
 import subprocess
@@ -31,13 +30,18 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from rclpy.node import Node  # noqa: E402
 from rclpy.parameter import Parameter  # noqa: E402
 from rclpy.qos import qos_profile_sensor_data  # noqa: E402
-from ros_util import node_environment, private_context, SimClockFeeder, Spinner  # noqa: E402
+from ros_util import (  # noqa: E402
+    node_environment,
+    pick_test_domain,
+    private_context,
+    SimClockFeeder,
+    Spinner,
+)
 from sensor_msgs.msg import Range  # noqa: E402
 from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from formation_keeper.core.config import load_params_file  # noqa: E402
 from formation_keeper.core.types import Status  # noqa: E402
-from formation_keeper.launcher import pick_domain_from  # noqa: E402
 from formation_keeper.nodes import conversions as conv  # noqa: E402
 from formation_keeper.nodes.supervisor import (  # noqa: E402
     ALL_PARAMETERS,
@@ -50,7 +54,7 @@ CONFIG = REPO / 'config' / 'default.yaml'
 # The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
 # machine uses (another run of the suite may be going on).
 DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_SUPERVISOR'
-DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((31, 34, 37, 40)))
+DOMAIN_ID = pick_test_domain(DOMAIN_ENV)
 NAMES = ('n1', 'n2', 'n3')
 # Geometry of the default scenario at t = 0 (config/default.yaml, neighbor_sim section).
 NEIGHBORS = np.array([[10.0, 5.0], [13.5103, 6.9177], [10.0944, 8.9989]])

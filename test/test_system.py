@@ -8,7 +8,6 @@ localhost discovery; it prints the truth-based range error, which is what these 
 
 from __future__ import annotations
 
-import os
 from pathlib import Path
 import re
 import signal
@@ -20,16 +19,14 @@ import pytest
 
 pytest.importorskip('rclpy')
 
-from ros_util import node_environment  # noqa: E402
-
-from formation_keeper.launcher import pick_domain_from  # noqa: E402
+from ros_util import node_environment, pick_test_domain  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
 # The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
 # machine uses (another run of the suite may be going on).
 DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_SYSTEM'
-DOMAIN_ID = int(os.environ.get(DOMAIN_ENV) or pick_domain_from((33, 36, 39, 42)))
+DOMAIN_ID = pick_test_domain(DOMAIN_ENV)
 HAVE_RECORDER = (REPO / 'formation_keeper' / 'nodes' / 'recorder.py').exists()
 CONVERGED = 0.1        # m, truth range error
 FINAL = re.compile(r'\[launcher\] final range error ([0-9.eE+-]+) m')
