@@ -366,3 +366,32 @@ def test_clearing_reset_clears_every_counter() -> None:
     assert limiter.brakes == 1 and not limiter.armed
     limiter.reset(clear_counters=True)
     assert limiter.brakes == 0
+
+
+@pytest.mark.parametrize('hold', ['previous', 'latest'])
+def test_the_command_after_a_sample_depends_on_it(hold: str) -> None:
+    """
+    error_hold latest: the command of the tick that takes a sample in depends on it; previous:
+    only the next tick's does (e held over the step, docs/algorithm.md Sec. 9.1).
+    """
+    cfg = SupervisorConfig.from_params({**TRIANGLE, 'error_hold': hold})
+    twins = [Supervisor(cfg), Supervisor(cfg)]
+    ranges = np.array([3.9, 2.1, 6.2])
+    rng = np.random.default_rng(12)
+    commands: list[list[np.ndarray]] = [[], []]
+    for k in range(40):
+        t = 0.02 * k
+        noise = rng.normal(0.0, 0.01, 3)
+        for which, sup in enumerate(twins):
+            for i, y in enumerate(ranges + noise):
+                # At tick 30 one twin's n1 sample is 1 cm longer.
+                nudge = 0.01 if (which, i, k) == (1, 0, 30) else 0.0
+                assert sup.add_range(i, t - 0.005, float(y) + nudge) == 'accepted'
+            cmd = sup.update(t)
+            assert cmd.status == ('ok' if k >= 1 else 'waiting')
+            commands[which].append(cmd.velocity)
+    a, b = (np.array(c) for c in commands)
+    assert np.array_equal(a[:30], b[:30])
+    assert np.any(a[31] != b[31])
+    # The tick that took the sample in: its command depends on it only with error_hold latest.
+    assert np.any(a[30] != b[30]) == (hold == 'latest')

@@ -169,6 +169,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           0.0, 1000.0),
     _spec('saturation_guard_factor', DOUBLE, 0.2, '',
           'The guard scales the command by this factor in one step.', 0.0, 0.95),
+    _spec('error_hold', STRING, 'previous', '',
+          'Which range error e drives the step [t_prev, t] of a tick: previous (the e of the '
+          'ranges held at the previous tick, the zero-order hold of the paper: a sample acts '
+          'from the tick after the one that takes it in) or latest (the e of the ranges held '
+          'at t: the command of the tick that takes a sample in depends on it; '
+          'docs/algorithm.md Sec. 9.1).'),
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
@@ -423,6 +429,8 @@ SPECS_BY_NAME = {s.name: s for s in SUPERVISOR_PARAMETERS}
 SCENARIO_SPECS_BY_NAME = {s.name: s for s in SCENARIO_PARAMETERS}
 PARAMETER_SET_MODES = ('heading_cover', 'balls', 'unconstrained')
 BASE_TYPES = ('holonomic', 'unicycle')
+# Which e drives a tick's step (docs/algorithm.md Sec. 9.1).
+ERROR_HOLDS = ('previous', 'latest')
 VELOCITY_SOURCES = ('command', 'odom')
 HEADING_SOURCES = ('odom', 'command')
 
@@ -481,6 +489,7 @@ class SupervisorConfig:
     switch_hysteresis: float = 0.0
     saturation_guard_time: float = 2.0
     saturation_guard_factor: float = 0.2
+    error_hold: str = 'previous'
     control_rate: float = 50.0
     min_range: float = 0.05
     max_range: float = 200.0
@@ -525,6 +534,7 @@ class SupervisorConfig:
                               + ', '.join(PARAMETER_SET_MODES))
         if v['target_side'] not in (-1, 1):
             raise ConfigError('target_side', f'must be +1 or -1, got {v["target_side"]}')
+        _choice('error_hold', v['error_hold'], ERROR_HOLDS)
         if v['convergence_rate'] >= v['estimator_margin']:
             raise ConfigError('convergence_rate', f'lambda_0 = {v["convergence_rate"]} must be '
                               f'below estimator_margin lambda = {v["estimator_margin"]}')

@@ -98,6 +98,7 @@ class Supervisor:
         self.config = config
         self.n = config.n
         self.n_e = error_dim(config.n)
+        self._latest_error = config.error_hold == 'latest'     # Sec. 9.1
         self.desired = np.array(config.desired_distances)
         self.pset: ParameterSet = parameter_set_for(config)
         self.intake = RangeLinks(
@@ -319,6 +320,11 @@ class Supervisor:
         if self._status == Status.STALE:
             self._resume()
         h = t - self._t_prev
+        latest = self._latest_error
+        if latest:
+            # error_hold: latest (docs/algorithm.md Sec. 9.1): the samples up to t act over
+            # [t_prev, t], so this tick's command already depends on them.
+            self._e = self.intake.error()
         event: SwitchEvent | None = None
         saturated = self._saturated
         if h > 0.0:
@@ -328,7 +334,8 @@ class Supervisor:
             if not logic.idle(h):
                 w12, w22, tr11 = self.monitor.blocks()
                 event = logic.advance(h, w12, w22, tr11)
-        self._e = self.intake.error()
+        if not latest:
+            self._e = self.intake.error()
         schedule = self.schedule
         if h > 0.0 and schedule.wants_offset:
             ex, ey = (self.logic.g_pinv @ self._e).tolist()
