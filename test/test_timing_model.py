@@ -64,3 +64,28 @@ def test_timing_model_defaults_are_the_ideal_loop() -> None:
     assert f.scenario.transport_delay == 0.0 and f.scenario.tick_jitter == 0.0
     res = simulate(f.scenario, f.supervisor, 2.0)
     np.testing.assert_array_equal(res.t, np.arange(res.t.size) * 0.02)
+
+
+def test_tick_on_range_ticks_at_each_arrival() -> None:
+    """
+    tick_on_range: a tick at each range's arrival, taking that range in, and on the timer only
+    after a control period without one (here while every sample is dropped, 1.0-1.5 s).
+    """
+    probe, res = _run(tick_on_range=True)
+    ticks = np.array(probe.ticks)
+    arrivals = sorted({t for _, t in probe.samples})
+    assert set(arrivals) <= set(ticks.tolist())
+    assert ticks.size == len(arrivals) + 1             # and the timer's first tick at 0
+    np.testing.assert_array_equal(res.t, ticks)
+    gaps = np.diff(ticks)
+    assert gaps.max() <= 0.02 and gaps.min() > 0.0
+
+    def lost(times: np.ndarray, links: np.ndarray, y: np.ndarray) -> np.ndarray:
+        return np.where((times > 1.0) & (times < 1.5), np.nan, y)
+
+    f = ScenarioFile.load(CONFIG, {'neighbor_sim': {'tick_on_range': True}})
+    quiet = _Probe()
+    simulate(f.scenario, f.supervisor, 2.0, controller=quiet, range_hook=lost)
+    ticks = np.array(quiet.ticks)
+    inside = ticks[(ticks > 1.03) & (ticks < 1.49)]
+    np.testing.assert_allclose(np.diff(inside), 0.02, atol=1e-12)     # the timer alone

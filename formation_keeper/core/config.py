@@ -266,6 +266,10 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('tick_jitter', DOUBLE, 0.0, 's',
           'Headless simulate only: each control tick runs late by a uniform draw in '
           '[0, tick_jitter] (an executor busy with other callbacks).', 0.0, 1.0),
+    _spec('tick_on_range', BOOL, False, '',
+          'Headless simulate only: the supervisor also ticks at the arrival of each range, as '
+          'the node does with its tick_on_range (the default there), and on the control '
+          'timer only after a control period without a tick; false: at control_rate only.'),
     _spec('agent0_model', STRING, 'holonomic', '',
           'The body of agent 0: holonomic (moves at the commanded linear.x, linear.y) or '
           'unicycle (linear.x along its heading, turning at angular.z).'),
@@ -616,6 +620,7 @@ class ScenarioConfig:
     seed: int = 1
     transport_delay: float = 0.0
     tick_jitter: float = 0.0
+    tick_on_range: bool = False
     agent0_model: str = 'holonomic'
     base_time_constant: float = 0.0
     max_acceleration: float = 0.0

@@ -3,8 +3,9 @@ Headless closed-loop simulation: truth, noisy asynchronous ranges, a controller,
 
 Each link samples at ``range_rate`` with its own random phase; samples are corrupted by the
 scenario's :class:`NoiseModel` and offered to the controller in time order, then the controller
-ticks at its ``control_rate`` and its command is held until the next tick. Runs are seeded and
-deterministic.
+ticks at its ``control_rate`` (with the scenario's ``tick_on_range``, also at each range's
+arrival, as the node does: :func:`range_tick_times`) and its command is held until the next
+tick. Runs are seeded and deterministic.
 """
 
 from __future__ import annotations
@@ -79,6 +80,27 @@ def sample_schedule(n: int, rate: float, duration: float,
     times, links = times[order], links[order]
     keep = times <= duration
     return times[keep], links[keep].astype(np.int64)
+
+
+def range_tick_times(arrivals: FloatArray, period: float, duration: float) -> FloatArray:
+    """
+    Tick times of a supervisor that ticks at each range's arrival (``arrivals``, s) and on
+    its control timer of ``period`` only after a period without a tick, from 0 to
+    ``duration``: the node's ``tick_on_range`` (docs/algorithm.md Sec. 9.1).
+    """
+    out = [0.0]
+    last = 0.0
+    for a in np.unique(arrivals[arrivals <= duration]).tolist():
+        while a - last > period:
+            last += period
+            out.append(last)
+        if a > last:
+            out.append(a)
+            last = a
+    while duration - last >= period:
+        last += period
+        out.append(last)
+    return np.array(out)
 
 
 class _Wire:
@@ -161,7 +183,9 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
         offsets = range_hook(times, links, offsets)
     desired = np.array(supervisor.desired_distances)
     dt = 1.0 / supervisor.control_rate
-    ticks = int(np.floor(duration / dt + 1e-9)) + 1
+    grid = (range_tick_times(times[~np.isnan(offsets)] + delay, dt, duration).tolist()
+            if scenario.tick_on_range else None)
+    ticks = int(np.floor(duration / dt + 1e-9)) + 1 if grid is None else len(grid)
     n = scenario.n
     nbrs = np.empty((ticks, n, 2))
     monitor = np.full(ticks, np.nan)
@@ -198,7 +222,7 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
     lateness = (np.random.default_rng([scenario.seed if seed is None else seed, 13])
                 .uniform(0.0, jitter, ticks).tolist() if jitter > 0.0 else None)
     for tick in range(ticks):
-        t = tick * dt
+        t = tick * dt if grid is None else grid[tick]
         if lateness is not None:
             t = max(t + lateness[tick], tick_times[-1] + 1e-6 if tick_times else 0.0)
         if wire is None:
@@ -263,7 +287,7 @@ def simulate(scenario: ScenarioConfig, supervisor: SupervisorConfig, duration: f
              else np.full((ticks, 1), np.nan))
     # The ticks' times: nominal, or as late as the jitter made them.
     tgrid_all = np.array(tick_times) if lateness is not None else \
-        np.arange(ticks, dtype=float) * dt
+        np.arange(ticks, dtype=float) * dt if grid is None else np.array(grid)
     nbrs[:] = truth.neighbors_at(tgrid_all)
     rel = nbrs - agent0[:, None, :]
     ranges_true = np.linalg.norm(rel, axis=2)
