@@ -167,3 +167,58 @@ def test_analyze_says_when_the_replay_fails(tmp_path: Path) -> None:
     assert 'warning: no replay' in proc.stderr and 'input-log record' in proc.stderr
     metrics = json.loads((tmp_path / 'o' / 'metrics.json').read_text())
     assert metrics['metrics_source'] == 'truth' and 'error' in metrics['replay']
+
+
+def test_replay_reads_batched_and_per_tick_input_logs_alike(tmp_path: Path) -> None:
+    """
+    The same ticks logged one record per message (logs before batching) and in batches of
+    several records (the node's inputs_period) replay to the same commands, to the bit; so do
+    ticks at the ranges' arrival times (tick_on_range), not on a grid.
+    """
+    import numpy as np
+    from rclpy.serialization import serialize_message
+    from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
+    import yaml
+
+    from formation_keeper.analysis.replay import replay
+    from formation_keeper.bag.writer import BagWriter
+    from formation_keeper.core.config import load_params_file, SupervisorConfig
+    from formation_keeper.core.inputbatch import BATCH_LABEL, join_records
+    from formation_keeper.core.inputlog import encode_inputs
+    from formation_keeper.core.supervisor import Supervisor
+    params = {**load_params_file(CONFIG)['supervisor'], 'error_hold': 'latest'}
+    sup = Supervisor(SupervisorConfig.from_params(params))
+    rng = np.random.default_rng(5)
+    ranges = np.array([7.0, 9.0, 8.0])
+    records = []
+    t = 0.0
+    for k in range(300):                    # a tick at each range's arrival, 3 links
+        t += float(rng.uniform(0.001, 0.012))
+        sample = (k % 3, t, float(ranges[k % 3] + rng.normal(0.0, 0.05)), 1.0 + 0.01 * k)
+        sup.add_range(*sample)
+        cmd = sup.update(t)
+        records.append(encode_inputs(t, k, cmd.velocity, cmd.status, [sample]))
+    assert cmd.status == 'ok'
+    config = serialize_message(String(data=yaml.safe_dump(params)))
+    summaries = []
+    for batch in (1, 7):
+        writer = BagWriter(tmp_path / f'log_{batch}')
+        writer.add_topic('/supervisor/config', 'std_msgs/msg/String')
+        writer.add_topic('/supervisor/inputs', 'std_msgs/msg/Float64MultiArray')
+        writer.write('/supervisor/config', config, 1)
+        for j in range(0, len(records), batch):
+            chunk = records[j:j + batch]
+            msg = Float64MultiArray(data=chunk[0])
+            if batch > 1:
+                data = join_records(chunk)
+                msg = Float64MultiArray(data=data, layout=MultiArrayLayout(dim=[
+                    MultiArrayDimension(label=BATCH_LABEL, size=len(chunk),
+                                        stride=len(data))]))
+            writer.write('/supervisor/inputs', serialize_message(msg), 2 + j)
+        writer.close()
+        result = replay(tmp_path / f'log_{batch}')
+        summaries.append(result.summary)
+        assert result.summary['ticks'] == 300
+        assert result.summary['reproduced'], result.summary
+        assert result.summary['max_command_difference_mps'] == 0.0
+    assert summaries[0] == {**summaries[1], 'bag': summaries[0]['bag']}

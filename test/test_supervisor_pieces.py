@@ -338,6 +338,26 @@ def test_input_log_round_trip_and_malformed_records() -> None:
         decode_inputs(encode_inputs(0.0, 0, [0, 0], Status.OK, samples)[:-1])
 
 
+def test_input_log_batches_round_trip_and_malformed_batches() -> None:
+    """join/split of input-log batches are inverse; a message without the label: one record."""
+    from formation_keeper.core.errors import FormationKeeperError
+    from formation_keeper.core.inputbatch import (
+        BATCH_LABEL,
+        join_records,
+        records_of,
+        split_records,
+    )
+    records = [[1.0, 2.0], [], [3.0, 4.0, 5.0]]
+    data = join_records(records)
+    assert [list(r) for r in split_records(data, 3)] == records
+    assert [list(r) for r in records_of(data, [BATCH_LABEL], [3])] == records
+    assert records_of([1.0, 2.0], [], []) == [[1.0, 2.0]]
+    assert records_of([1.0, 2.0], ['state'], [2]) == [[1.0, 2.0]]
+    for bad, count in ((data[:-1], 3), (data, 4), (data + [0.0], 3), ([2.5, 1.0, 2.0], 1)):
+        with pytest.raises(FormationKeeperError, match='batch'):
+            split_records(bad, count)
+
+
 def test_clearing_reset_clears_every_counter() -> None:
     """reset(clear_counters=True) zeroes time resets, guard brakes, mode changes, link books."""
     from formation_keeper.core.config import ScenarioFile

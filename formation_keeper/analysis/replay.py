@@ -33,6 +33,7 @@ from formation_keeper.core.config import (
     SupervisorConfig,
 )
 from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.core.inputbatch import records_of
 from formation_keeper.core.inputlog import decode_inputs, Tick
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.supervisor import Supervisor
@@ -103,7 +104,12 @@ def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
     from formation_keeper.ros_messages import deserialize
     ticks = []
     for msg in reader.messages([topic]):
-        ticks.append(decode_inputs(list(deserialize(msg.data, msg.type).data)))
+        array = deserialize(msg.data, msg.type)
+        dims = array.layout.dim
+        # A batch of several ticks' records, or one record (logs before batching).
+        for record in records_of(list(array.data), [d.label for d in dims],
+                                 [d.size for d in dims]):
+            ticks.append(decode_inputs(list(record)))
     return ticks
 
 
