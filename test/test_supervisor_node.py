@@ -133,6 +133,7 @@ def test_parameters_declared_with_descriptors(context: Context) -> None:
     ('desired_distances', '[2.8284, 2.8284]'),                           # wrong length
     ('max_speed', '1000.0'),                                             # out of range
     ('control_rate', '50'),                                              # integer for double
+    ('executor', 'multi_threaded'),                                      # no such executor
 ])
 def test_bad_parameter_exits_non_zero_naming_it(parameter: str, value: str) -> None:
     """One error line naming the parameter, exit code 2, no traceback."""
@@ -296,6 +297,30 @@ def test_final_zero_command_on_sigint(live: Harness) -> None:
     assert not np.any(live.commands[-1][1]), live.commands[-3:]
 
 
+@pytest.mark.parametrize('executor', ['single_threaded', 'events'])
+def test_sigterm_gives_a_final_zero_command_in_either_executor(
+        context: Context, executor: str, tmp_path: Path) -> None:
+    """SIGTERM: in either executor the process sends a last zero command and exits with 0."""
+    harness = Harness(context)
+    with open(tmp_path / 'supervisor.log', 'w') as out:
+        proc = subprocess.Popen(_supervisor_argv('dwell_time_check:=false',
+                                                 f'executor:={executor}'),
+                                env=_environment(), stdout=out, stderr=subprocess.STDOUT)
+    try:
+        assert harness.spin_until(lambda: any(np.any(v) for _, v in harness.commands),
+                                  DISCOVERY_TIMEOUT), (tmp_path / 'supervisor.log').read_text()
+        proc.send_signal(signal.SIGTERM)
+        assert harness.spin_until(lambda: proc.poll() is not None, 10.0)
+        harness.spin_for(0.2)
+        assert proc.returncode == 0, (tmp_path / 'supervisor.log').read_text()
+        assert not np.any(harness.commands[-1][1]), harness.commands[-3:]
+    finally:
+        harness.close()
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(timeout=10)
+
+
 def test_time_going_backwards_resets(context: Context) -> None:
     """In-process on sim time: /clock jumps back, the state resets and /diagnostics warns."""
     node = SupervisorNode(context=context, parameter_overrides=_overrides(use_sim_time=True))
@@ -321,3 +346,124 @@ def test_time_going_backwards_resets(context: Context) -> None:
         assert warned, [(s.level, s.message) for s in statuses]
     finally:
         rig.close()
+
+
+# ------------------------------------------------------------------- ticks on arrival
+def test_a_range_ticks_at_once_and_its_command_depends_on_it(context: Context) -> None:
+    """
+    tick_on_range with error_hold latest: each range is taken in by a tick at its arrival,
+    whose cmd_vel depends on it (replaying the input log with that one sample changed changes
+    that command and none before); the replay reproduces every command to the bit.
+    """
+    from rclpy.serialization import deserialize_message, serialize_message
+
+    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputlog import decode_inputs
+    from formation_keeper.core.supervisor import Supervisor
+
+    node = SupervisorNode(context=context, parameter_overrides=_overrides(
+        error_hold='latest', tick_on_range=True, range_tick_delay=0.0, min_tick_interval=0.0,
+        inputs_period=0.05))
+    records: list[Any] = []
+    commands: list[Any] = []
+
+    def capture(sink: list[Any], msg_type: Any) -> Any:
+        def publish(msg: Any) -> None:
+            sink.append(deserialize_message(msg, msg_type) if isinstance(msg, bytes) else msg)
+        return publish
+
+    node._inputs_pub.publish = capture(records, Float64MultiArray)
+    node._cmd_pub.publish = capture(commands, Twist)
+    try:
+        for k in range(30):
+            for i, y in enumerate(TRUE_RANGES):
+                msg = conv.range_message(float(y) + 0.01 * math.sin(k + i), 0.0, 'base_link',
+                                         0.05, 200.0, 0.0025)
+                msg.header.stamp = conv.seconds_to_time(1.0 + 0.02 * k)
+                node._on_range(i, serialize_message(msg))    # as the raw subscription gives it
+                time.sleep(0.002)      # ticks some ms apart, as ranges arrive
+        node.stop()                    # sends the last batch of the input log
+    finally:
+        node.destroy_node()
+    ticks = [decode_inputs(list(record)) for r in records for record in records_of(
+        list(r.data), [d.label for d in r.layout.dim], [d.size for d in r.layout.dim])]
+    assert len(records) < 90 and len(ticks) == len(commands) - 1 == 90   # and the final zero
+    assert [len(tk.samples) for tk in ticks] == [1] * 90
+    assert all(tk.samples[0][1] == tk.t for tk in ticks)        # ticked on arrival
+    assert ticks[-1].status == Status.OK
+
+    def replay(nudge: float) -> np.ndarray:
+        sup = Supervisor(node.config)
+        out = []
+        for j, tk in enumerate(ticks):
+            for link, ts, y, stamp in tk.samples:
+                sup.add_range(link, ts, y + (nudge if j == len(ticks) - 1 else 0.0), stamp)
+            out.append(sup.update(tk.t).velocity)
+        return np.array(out)
+
+    same = replay(0.0)
+    assert np.array_equal(same, np.array([tk.velocity for tk in ticks]))
+    assert np.array_equal(same, np.array([[c.linear.x, c.linear.y] for c in commands[:-1]]))
+    nudged = replay(0.01)
+    assert np.array_equal(nudged[:-1], same[:-1])
+    assert np.any(nudged[-1] != same[-1])
+
+
+def test_range_ticks_merge_a_burst_and_the_state_decimates() -> None:
+    """RangeTicks: a range within min_tick_interval waits for one tick; RateDecimator's grid."""
+    from formation_keeper.nodes.ticks import RangeTicks, RateDecimator
+    ticks = RangeTicks(0.002)
+    assert ticks.on_range(10.0) == 0.0
+    ticks.ticked(10.0)
+    wait = ticks.on_range(10.0005)
+    assert wait == pytest.approx(0.0015)
+    assert ticks.on_range(10.0007) is None          # the same deferred tick takes it in
+    ticks.ticked(10.002)
+    assert ticks.on_range(10.0041) == 0.0
+    assert RangeTicks(0.0).on_range(1.0) == 0.0
+    burst = RangeTicks(0.002, 0.0005)          # a burst's first range waits for the rest
+    assert burst.on_range(5.0) == 0.0005
+    assert burst.on_range(5.0002) is None
+    burst.ticked(5.0005)
+    assert burst.on_range(5.001) == pytest.approx(0.0015)
+    # 50 Hz of a jittery 50 Hz timer: every tick; of 140 Hz ticks: about 50 Hz.
+    state = RateDecimator(50.0)
+    rng = np.random.default_rng(1)
+    times = 0.02 * np.arange(500) + rng.uniform(0.0, 0.004, 500)
+    assert all(state.due(float(t)) for t in times)
+    fast = RateDecimator(50.0)
+    times = np.cumsum(rng.uniform(0.0, 1.0 / 70.0, 1400))
+    published = sum(fast.due(float(t)) for t in times)
+    assert abs(published / times[-1] - 50.0) < 2.0
+    assert fast.due(0.0)                             # time went backwards: a new grid
+    assert not RateDecimator(0.0).due(1.0)
+
+
+def test_serialized_loop_messages_are_what_rclpy_decodes() -> None:
+    """The wire's cmd_vel, ~/state and ~/inputs bytes decode to the messages they stand for."""
+    from geometry_msgs.msg import TwistStamped
+    from rclpy.serialization import deserialize_message
+
+    from formation_keeper.core.config import SupervisorConfig
+    from formation_keeper.core.supervisor import Supervisor
+    from formation_keeper.nodes.wire import Float64ArrayWire, RangeWire, TwistWire
+    sup = Supervisor(SupervisorConfig.from_params(load_params_file(CONFIG)['supervisor']))
+    layout = conv.state_layout(NAMES, sup.n_e)
+    state = conv.state_vector(sup.snapshot(0.0))
+    wire = Float64ArrayWire(layout)
+    assert wire.verified()
+    msg = deserialize_message(wire.encode(state), Float64MultiArray)
+    expected = conv.state_to_multiarray(sup.snapshot(0.0), NAMES)
+    assert msg.layout == expected.layout
+    assert np.array_equal(msg.data, expected.data, equal_nan=True)
+    assert Float64ArrayWire().verified()
+    for frame in ('', 'base_link', 'abc'):
+        stamped = TwistWire(True, frame)
+        assert stamped.verified()
+        got = deserialize_message(stamped.encode((0.1, -0.2, 0.3), 5.25), TwistStamped)
+        assert got == conv.base_twist_to_twist_stamped((0.1, -0.2, 0.3), 5.25, frame)
+    assert RangeWire().verified()
+    plain = TwistWire(False)
+    assert plain.verified()
+    assert deserialize_message(plain.encode((0.1, -0.2, 0.3)), Twist) == \
+        conv.base_twist_to_twist((0.1, -0.2, 0.3))

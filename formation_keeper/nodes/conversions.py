@@ -33,7 +33,13 @@ import numpy as np
 from numpy.typing import NDArray
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import Range
-from std_msgs.msg import ColorRGBA, Float64, Float64MultiArray, MultiArrayDimension
+from std_msgs.msg import (
+    ColorRGBA,
+    Float64,
+    Float64MultiArray,
+    MultiArrayDimension,
+    MultiArrayLayout,
+)
 from visualization_msgs.msg import Marker, MarkerArray
 
 from formation_keeper.core.links import LinkStats
@@ -227,16 +233,19 @@ def state_vector(state: SupervisorState) -> FloatArray:
                             state.heading, state.odom_age, *state.twist]])
 
 
+def state_layout(names: Sequence[str], n_e: int) -> MultiArrayLayout:
+    """The layout of the state array (see the module docstring): the same at every tick."""
+    labels = state_labels(names, n_e)
+    layout = MultiArrayLayout(data_offset=0)
+    layout.dim = [MultiArrayDimension(label='state', size=len(labels), stride=len(labels))]
+    layout.dim += [MultiArrayDimension(label=label, size=1, stride=1) for label in labels]
+    return layout
+
+
 def state_to_multiarray(state: SupervisorState, names: Sequence[str]) -> Float64MultiArray:
     """A :class:`SupervisorState` as a labelled ``Float64MultiArray`` (see module docstring)."""
-    data = state_vector(state)
-    labels = state_labels(names, int(state.e.shape[0]))
-    msg = Float64MultiArray()
-    msg.layout.dim = [MultiArrayDimension(label='state', size=len(labels), stride=len(labels))]
-    msg.layout.dim += [MultiArrayDimension(label=label, size=1, stride=1) for label in labels]
-    msg.layout.data_offset = 0
-    msg.data = data.tolist()
-    return msg
+    return Float64MultiArray(layout=state_layout(names, int(state.e.shape[0])),
+                             data=state_vector(state).tolist())
 
 
 def multiarray_to_dict(msg: Float64MultiArray) -> dict[str, float]:

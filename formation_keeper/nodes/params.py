@@ -13,7 +13,9 @@ are turned into the core's :class:`ConfigError` naming the parameter.
 :class:`FormationKeeperError` into one error line and exit code 2 (no traceback), spins, and on
 SIGINT/SIGTERM stops cleanly. It installs its own signal handlers instead of rclpy's, because
 rclpy's shut the context down before the node could publish a last message (the supervisor's
-final zero command).
+final zero command). A node that declares the parameter ``executor`` (:data:`EXECUTOR_SPEC`)
+spins in the executor it names (:func:`make_executor`), any other in a
+``SingleThreadedExecutor``.
 """
 
 from __future__ import annotations
@@ -30,8 +32,9 @@ from rcl_interfaces.msg import (
     SetParametersResult,
 )
 import rclpy
+from rclpy.context import Context
 from rclpy.exceptions import InvalidParameterTypeException, InvalidParameterValueException
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import Executor, ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
@@ -75,6 +78,19 @@ TYPE_HINTS: dict[str, str] = {
 }
 
 NodeT = TypeVar('NodeT', bound=Node)
+
+# The executors a node can spin in. rclpy's EventsExecutor (rclpy.experimental, in C++) takes a
+# callback from an event queue instead of rebuilding a wait set in Python for each one: the
+# supervisor at 50 Hz with three links at 47 Hz used 35-55 % less CPU in it than in the
+# SingleThreadedExecutor (benchmarks/bench_latency.py, docs/benchmarks.md Sec. 3), hence the
+# default of the nodes that offer the choice.
+EVENTS = 'events'
+SINGLE_THREADED = 'single_threaded'
+EXECUTORS = (EVENTS, SINGLE_THREADED)
+EXECUTOR_SPEC = ParameterSpec(
+    'executor', STRING, EVENTS, '',
+    "The executor the node spins in: events (rclpy's EventsExecutor from rclpy.experimental, "
+    "in C++: less CPU per callback) or single_threaded (rclpy's SingleThreadedExecutor).")
 
 # Threads the BLAS libraries of numpy and scipy may use in a node process. The nodes are
 # single-threaded by design, and scipy's OpenBLAS thread pool costs ~12 ms per call of the
@@ -212,6 +228,23 @@ def spec_values(values: Mapping[str, Any], specs: Iterable[ParameterSpec]) -> di
     return {s.name: values[s.name] for s in specs if s.name in values}
 
 
+def make_executor(kind: str, context: Context | None = None) -> Executor:
+    """A new executor of ``kind`` (one of :data:`EXECUTORS`) on ``context``."""
+    if kind == EVENTS:
+        from rclpy.experimental import EventsExecutor
+        return EventsExecutor(context=context)
+    if kind == SINGLE_THREADED:
+        return SingleThreadedExecutor(context=context)
+    raise ConfigError(EXECUTOR_SPEC.name, f'{kind!r} is not one of ' + ', '.join(EXECUTORS))
+
+
+def node_executor(node: Node) -> Executor:
+    """The executor ``node`` asks for with its ``executor`` parameter (else single-threaded)."""
+    if not node.has_parameter(EXECUTOR_SPEC.name):
+        return SingleThreadedExecutor(context=node.context)
+    return make_executor(str(node.get_parameter(EXECUTOR_SPEC.name).value), node.context)
+
+
 def run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None = None,
              before_destroy: Callable[[NodeT], None] | None = None) -> int:
     """
@@ -243,7 +276,7 @@ def _run_node(factory: Callable[[], NodeT], name: str, args: list[str] | None,
     code = 0
     try:
         node = factory()
-        executor = SingleThreadedExecutor()
+        executor = node_executor(node)
         executor.add_node(node)
         while not stop['signal'] and rclpy.ok():
             executor.spin_once(timeout_sec=SPIN_TIMEOUT)

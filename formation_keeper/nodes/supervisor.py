@@ -11,20 +11,24 @@ Topics (relative names, so ``-r __ns:=/agent0`` and remaps integrate it with ano
   ``use_stamped_cmd_vel``; reliable) every control tick: ``linear.x`` and ``linear.y`` for a
   holonomic base, ``linear.x`` and ``angular.z`` for a unicycle, every other field 0;
   ``~/state`` (labelled ``std_msgs/Float64MultiArray``, see
-  :mod:`formation_keeper.nodes.conversions`) every tick and
+  :mod:`formation_keeper.nodes.conversions`) at ``state_rate`` and at every change of status,
+  ``~/inputs`` (the input log, in batches of ``inputs_period``) and
   ``/diagnostics`` (``diagnostic_msgs/DiagnosticArray``) every ``diagnostics_period``.
 
 Time: the node's clock (``use_sim_time`` works). A range's sample time is the clock at receipt,
 not its header stamp: the stamps of another machine's clock cannot be trusted to agree with
 ours, and the hold semantics of the core only needs the order of arrival. Stamps more than
 :data:`FUTURE_STAMP_TOLERANCE` ahead of the clock are counted per link (a clock problem worth
-seeing in ``/diagnostics``) and the sample is still used. The control loop is a timer of the
-node's clock at ``control_rate``; the watchdog (stale links -> zero command, integrators
+seeing in ``/diagnostics``) and the sample is still used. The control loop ticks on a timer of
+the node's clock at ``control_rate`` and, with ``tick_on_range``, at each range's arrival
+(:mod:`formation_keeper.nodes.ticks`; the loop's messages are serialized by
+:mod:`formation_keeper.nodes.wire`); the watchdog (stale links -> zero command, integrators
 frozen) and the reset on time going backwards are the core's.
 """
 
 from __future__ import annotations
 
+from array import array
 from collections import Counter
 import functools
 import math
@@ -49,7 +53,7 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 from sensor_msgs.msg import Range
-from std_msgs.msg import Float64MultiArray, String
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout, String
 import yaml
 
 from formation_keeper.core.config import (
@@ -60,6 +64,8 @@ from formation_keeper.core.config import (
     SUPERVISOR_PARAMETERS,
     SupervisorConfig,
 )
+from formation_keeper.core.errors import ConfigError
+from formation_keeper.core.inputbatch import BATCH_LABEL, join_records
 from formation_keeper.core.inputlog import encode_inputs
 from formation_keeper.core.links import LinkStats
 from formation_keeper.core.supervisor import Supervisor
@@ -67,9 +73,13 @@ from formation_keeper.core.types import Status
 from formation_keeper.nodes import conversions as conv
 from formation_keeper.nodes.params import (
     declare_node_parameters,
+    EXECUTOR_SPEC,
+    EXECUTORS,
     run_node,
     spec_values,
 )
+from formation_keeper.nodes.ticks import RangeTicks, RateDecimator
+from formation_keeper.nodes.wire import Float64ArrayWire, RangeWire, TwistWire
 
 NODE_NAME = 'supervisor'
 DIAGNOSTIC_NAME = 'supervisor: formation keeping'
@@ -82,7 +92,7 @@ FINAL_COMMAND_TIMEOUT = 0.5
 COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 # The input log must reach the recorder whole (replay reproduces commands from it).
 # Transient local with a deep history, so that a recorder joining a minute late still gets the
-# log from tick 0.
+# log from tick 0 (3000 messages: five minutes of batches of inputs_period = 0.1 s).
 INPUTS_QOS = QoSProfile(depth=3000, reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.TRANSIENT_LOCAL)
 # The parameters, latched for late subscribers such as a recorder started later.
@@ -102,6 +112,35 @@ SUPERVISOR_NODE_PARAMETERS: tuple[ParameterSpec, ...] = (
                   'Compute the dwell-time bound of the parameter set at start-up (in a '
                   'low-priority background process, so a large cover does not delay the '
                   'control loop) and warn if dwell_time is below it.'),
+    EXECUTOR_SPEC,
+    ParameterSpec('tick_on_range', BOOL, True, '',
+                  'Also tick as soon as a range arrives (not only on the control timer, which '
+                  'then runs only after a control period without a tick): with error_hold '
+                  'latest the command reflects a sample within about a callback instead of up '
+                  'to a control period later (docs/algorithm.md Sec. 9.1).'),
+    ParameterSpec('range_tick_delay', DOUBLE, 0.0005, 's',
+                  'tick_on_range: the tick a range asks for runs this long after its arrival, '
+                  'so that the ranges of a burst (a driver that sends every link at once) '
+                  'share one tick and one command; 0 = at once.', 0.0, 1.0),
+    ParameterSpec('min_tick_interval', DOUBLE, 0.002, 's',
+                  "tick_on_range: a range's tick runs at least this long after the previous "
+                  'tick (a bound on the tick rate); the ranges arriving meanwhile share it.',
+                  0.0, 1.0),
+    ParameterSpec('clock_quantum', DOUBLE, 2.0 ** -10, 's',
+                  'The node reads its clock (tick and sample times) rounded down to a multiple '
+                  'of this power of two, so that the steps between ticks are exact and repeat: '
+                  'the core then finds their transitions in its cache (docs/algorithm.md '
+                  'Sec. 9.3) instead of computing one at each range-triggered tick. 0 = exact '
+                  'readings.', 0.0, 1.0),
+    ParameterSpec('state_rate', DOUBLE, 50.0, 'Hz',
+                  'Rate of ~/state (at most one per tick); a tick that changes the status '
+                  'always publishes it. 0 = no ~/state. The input log ~/inputs keeps every '
+                  'tick.', 0.0, 1000.0),
+    ParameterSpec('inputs_period', DOUBLE, 0.1, 's',
+                  'The input log ~/inputs gathers the records of the ticks of this long into one '
+                  'message (replay reads each tick as before); 0 = one message per tick. The '
+                  'last batch goes out on SIGINT/SIGTERM; a killed node loses at most this '
+                  'much of the end of the log.', 0.0, 10.0),
 )
 ALL_PARAMETERS = SUPERVISOR_PARAMETERS + SUPERVISOR_NODE_PARAMETERS
 
@@ -131,6 +170,7 @@ class SupervisorNode(Node):
         self.names = self.config.neighbor_names
         self.stamped = bool(values['use_stamped_cmd_vel'])
         self.frame_id = str(values['frame_id'])
+        self._setup_fast_path(values)
         n = self.config.n
         self._future_stamps = [0] * n
         self._invalid_kinds: list[Counter[str]] = [Counter() for _ in range(n)]
@@ -161,17 +201,22 @@ class SupervisorNode(Node):
              for k, v in core_values.items()}, sort_keys=True)))
         for i, name in enumerate(self.names):
             self.create_subscription(Range, f'range/{name}', functools.partial(self._on_range, i),
-                                     qos_profile_sensor_data)
+                                     qos_profile_sensor_data, raw=self._range_wire is not None)
         self._odom_sub = (self.create_subscription(Odometry, 'odom', self._on_odom,
                                                    qos_profile_sensor_data)
                           if self.supervisor.drive.needs_odom else None)
-        self.create_timer(1.0 / self.config.control_rate, self._on_tick)
+        self._control_timer = self.create_timer(1.0 / self.config.control_rate, self._on_tick)
+        # tick_on_range: the tick of a range that arrives within min_tick_interval of the last
+        # one (a one-shot timer, armed when needed).
+        self._deferred_timer = self.create_timer(1.0, self._on_deferred_tick,
+                                                 clock=Clock(clock_type=ClockType.STEADY_TIME))
+        self._deferred_timer.cancel()
         # The control timer runs on the node clock, which stops when /clock stops (sim time).
         # A steady-clock watchdog then commands zero and reports, as for a stale link.
         self._last_tick_wall = time.monotonic()
         self._clock_stalled = False
         self._stall_reported = 0.0
-        self.create_timer(1.0 / self.config.control_rate, self._on_watchdog,
+        self.create_timer(self._watchdog_period(), self._on_watchdog,
                           clock=Clock(clock_type=ClockType.STEADY_TIME))
         self.create_timer(float(values['diagnostics_period']), self._on_diagnostics)
         self._log_summary()
@@ -180,7 +225,45 @@ class SupervisorNode(Node):
 
     # -------------------------------------------------------------------------- helpers
     def _now(self) -> float:
-        return self.get_clock().now().nanoseconds * 1e-9
+        t = self.get_clock().now().nanoseconds * 1e-9
+        quantum = self._clock_quantum
+        return math.floor(t / quantum) * quantum if quantum else t
+
+    def _setup_fast_path(self, values: dict[str, Any]) -> None:
+        """
+        The tick triggers (:mod:`~formation_keeper.nodes.ticks`) and the serialized messages
+        of the loop (:mod:`~formation_keeper.nodes.wire`), each used only if it checks out.
+        """
+        if values['executor'] not in EXECUTORS:
+            raise ConfigError('executor', f'{values["executor"]!r} is not one of '
+                              + ', '.join(EXECUTORS))
+        self._tick_on_range = bool(values['tick_on_range'])
+        self._clock_quantum = float(values['clock_quantum'])
+        self._range_ticks = RangeTicks(float(values['min_tick_interval']),
+                                       float(values['range_tick_delay']))
+        self._state_ticks = RateDecimator(float(values['state_rate']))
+        self._inputs_period = float(values['inputs_period'])
+        self._inputs_batch: list[list[float]] = []
+        self._batch_start = 0.0
+        self._last_tick_t = -math.inf
+        range_wire = RangeWire()
+        self._range_wire = range_wire if range_wire.verified() else None
+        cmd_wire = TwistWire(self.stamped, self.frame_id)
+        self._cmd_wire = cmd_wire if cmd_wire.verified() else None
+        self._state_layout = conv.state_layout(self.names, self.supervisor.n_e)
+        wires = (Float64ArrayWire(self._state_layout), Float64ArrayWire())
+        self._state_wire, self._inputs_wire = (w if w.verified() else None for w in wires)
+
+    def _watchdog_period(self) -> float:
+        """
+        Period of the steady-clock watchdog: the control period on sim time, whose clock can
+        stop; on the system clock (which cannot) a quarter of stale_timeout, so that it costs
+        next to nothing and still notices within 1.25 stale_timeout.
+        """
+        period = 1.0 / self.config.control_rate
+        if self.get_parameter('use_sim_time').value:
+            return period
+        return max(period, 0.25 * self.config.stale_timeout)
 
     def _log_summary(self) -> None:
         cfg = self.config
@@ -258,9 +341,10 @@ class SupervisorNode(Node):
             self._bound_process = None
 
     # ------------------------------------------------------------------------ callbacks
-    def _on_range(self, link: int, msg: Range) -> None:
+    def _on_range(self, link: int, msg: Range | bytes) -> None:
         t = self._now()
-        sample = conv.range_sample(msg)
+        sample = (self._range_wire.sample(msg) if isinstance(msg, bytes) and self._range_wire
+                  else conv.range_sample(msg))
         if sample.stamp > t + FUTURE_STAMP_TOLERANCE:
             self._future_stamps[link] += 1
         if not sample.valid:
@@ -269,6 +353,13 @@ class SupervisorNode(Node):
         # the core refuse duplicates and late resends (receipt time cannot tell them apart).
         self.supervisor.add_range(link, t, sample.value, sample.stamp)
         self._samples.append((link, t, sample.value, sample.stamp))
+        if self._tick_on_range:
+            wait = self._range_ticks.on_range(time.monotonic())
+            if wait == 0.0:
+                self._control_tick(t, from_range=True)
+            elif wait is not None:
+                self._deferred_timer.timer_period_ns = max(int(wait * 1e9), 1)
+                self._deferred_timer.reset()
 
     def _on_odom(self, msg: Odometry) -> None:
         t = self._now()
@@ -298,11 +389,29 @@ class SupervisorNode(Node):
             self._diag_pub.publish(msg)
 
     def _on_tick(self) -> None:
-        self._last_tick_wall = time.monotonic()
+        self._control_tick(self._now())
+
+    def _on_deferred_tick(self) -> None:
+        self._deferred_timer.cancel()
+        if not self._control_tick(self._now(), from_range=True):
+            self._range_ticks.pending = False
+
+    def _control_tick(self, t: float, from_range: bool = False) -> bool:
+        """
+        One control tick at ``t`` (node clock); False if it did not run: a range's tick when
+        the node clock has not moved since the last tick (sim time stopped, or coarser than
+        the ranges), whose samples the next tick takes in.
+        """
+        if from_range and t == self._last_tick_t:
+            return False
+        self._last_tick_t = t
+        self._last_tick_wall = now = time.monotonic()
+        self._range_ticks.ticked(now)
+        if from_range:
+            self._control_timer.reset()     # the timer runs after a period without ticks
         if self._clock_stalled:
             self._clock_stalled = False
             self.get_logger().info('node clock running again: control resumes')
-        t = self._now()
         cmd = self.supervisor.update(t)
         twist = cmd.base_twist()
         if not all(math.isfinite(v) for v in twist):
@@ -312,22 +421,58 @@ class SupervisorNode(Node):
             self.get_logger().error('non-finite command replaced by zero',
                                     throttle_duration_sec=1.0)
         self._publish_command(twist, t)
-        self._inputs_pub.publish(Float64MultiArray(
-            data=encode_inputs(t, self._tick, cmd.velocity, cmd.status, self._samples,
-                               self._odometry)))
+        self._log_inputs(t, encode_inputs(t, self._tick, cmd.velocity, cmd.status,
+                                          self._samples, self._odometry))
         self._samples.clear()
         self._odometry.clear()
         self._tick += 1
+        changed = cmd.status != self._status
         self._log_transition(cmd.status, t)
         if cmd.switched:
             self.get_logger().debug(
                 f'switch {self.supervisor.logic.switches}: G_hat = '
                 f'{np.array2string(self.supervisor.g_hat, precision=4)}')
-        self._state_pub.publish(conv.state_to_multiarray(self.supervisor.snapshot(t),
-                                                         self.names))
+        if self._state_ticks.due(t) or (changed and self._state_ticks.enabled):
+            self._publish_array(self._state_pub, self._state_wire, self._state_layout,
+                                conv.state_vector(self.supervisor.snapshot(t)))
+        return True
+
+    def _log_inputs(self, t: float, record: list[float]) -> None:
+        """One tick's input-log record: into the batch, sent once inputs_period is over."""
+        if self._inputs_period <= 0.0:
+            self._publish_array(self._inputs_pub, self._inputs_wire, None, record)
+            return
+        batch = self._inputs_batch
+        if not batch:
+            self._batch_start = t
+        batch.append(record)
+        if not self._batch_start <= t < self._batch_start + self._inputs_period:
+            self._flush_inputs()
+
+    def _flush_inputs(self) -> None:
+        """Publish the batch of input-log records (:mod:`formation_keeper.core.inputbatch`)."""
+        batch = self._inputs_batch
+        if not batch:
+            return
+        data = array('d', join_records(batch))
+        self._inputs_pub.publish(Float64MultiArray(layout=MultiArrayLayout(dim=[
+            MultiArrayDimension(label=BATCH_LABEL, size=len(batch), stride=len(data))]),
+            data=data))
+        batch.clear()
+
+    def _publish_array(self, pub: Any, wire: Float64ArrayWire | None,
+                       layout: MultiArrayLayout | None, data: Any) -> None:
+        """Publish a ``Float64MultiArray`` of ``data``: serialized if the wire checks out."""
+        if wire is not None:
+            pub.publish(wire.encode(data))
+        else:
+            pub.publish(Float64MultiArray(layout=layout or MultiArrayLayout(),
+                                          data=[float(v) for v in data]))
 
     def _publish_command(self, twist: tuple[float, float, float], t: float) -> None:
-        if self.stamped:
+        if self._cmd_wire is not None:
+            self._cmd_pub.publish(self._cmd_wire.encode(twist, t))
+        elif self.stamped:
             self._cmd_pub.publish(conv.base_twist_to_twist_stamped(twist, t, self.frame_id))
         else:
             self._cmd_pub.publish(conv.base_twist_to_twist(twist))
@@ -401,7 +546,10 @@ class SupervisorNode(Node):
     def stop(self) -> None:
         """Publish a final zero command (the robot must not keep the last one)."""
         self._publish_command((0.0, 0.0, 0.0), self._now())
-        self._cmd_pub.wait_for_all_acked(Duration(nanoseconds=int(FINAL_COMMAND_TIMEOUT * 1e9)))
+        self._flush_inputs()
+        timeout = Duration(nanoseconds=int(FINAL_COMMAND_TIMEOUT * 1e9))
+        self._cmd_pub.wait_for_all_acked(timeout)
+        self._inputs_pub.wait_for_all_acked(timeout)
 
     def destroy_node(self) -> None:
         """Stop the background bound computation, then destroy the node."""
