@@ -10,25 +10,32 @@ unique, so each sample can be traced), and measures on this machine, in the same
 
 * **echo**: a tiny rclpy process that republishes each ``range/n1`` as a ``Twist`` at once —
   the floor that DDS and rclpy set (publish -> echo's Twist received here);
-* **supervisor, first tick**: publish -> the ``cmd_vel`` of the first control tick whose state
-  holds the sample (``~/state`` says which ranges a tick held). This is what a range-triggered
-  design would achieve; the timer adds up to one control period;
+* **supervisor, first tick**: publish -> the ``cmd_vel`` of the tick that took the sample in
+  (its record in the input log ``~/inputs`` lists the samples each tick took in; with
+  ``tick_on_range`` that is the tick the sample's arrival triggered, else the next timer tick);
 * **supervisor, first reflecting command**: publish -> the first ``cmd_vel`` that depends on
-  the sample. The supervisor is timer-driven and integrates ``[t_k, t_k+1]`` with the error
-  set at tick ``k`` (zero-order hold), so that is the command of tick ``k + 1``: one more
-  control period;
+  the sample. With ``error_hold: latest`` the tick that takes a sample in integrates with it,
+  so that is the same command; with ``previous`` the step of a tick uses the error of the
+  previous tick (zero-order hold), so it is the command of the tick after
+  (docs/algorithm.md Sec. 9.1). The supervisor's ``~/config`` says which;
 * **tick -> received**: a command's stamp (its tick's clock time) -> its receipt here
   (computation plus transport);
 
-and the supervisor's CPU share at the 50 Hz control rate (``utime + stime`` from
-``/proc/<pid>/stat`` over the measurement window, in % of one core), and the echo's.
-Commands are matched to ticks by ``use_stamped_cmd_vel:=true`` (stamp = ``~/state`` ``t``).
+and the supervisor's CPU share at the 50 Hz control rate with three links at 47 Hz
+(``utime + stime`` from ``/proc/<pid>/stat`` over the measurement window, in % of one core),
+and the echo's. ``ratio_to_echo`` divides the supervisor's figures by the echo's of the same
+run: on a shared machine only such ratios compare between runs. This process subscribes to
+``~/state`` and ``~/inputs`` as a recorder would, so the supervisor pays for sending them.
+Commands are matched to ticks by ``use_stamped_cmd_vel:=true`` (stamp = the tick's time ``t``
+in its input-log record). ``--param NAME:=VALUE`` passes a parameter to the supervisor (to
+measure ``executor:=single_threaded``, ``tick_on_range:=false``, ...).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 from pathlib import Path
 import platform
@@ -104,7 +111,7 @@ def _percentiles(values_s: list[float]) -> dict[str, Any]:
             'max_ms': float(ms.max()), 'mean_ms': float(ms.mean())}
 
 
-def measure(duration: float, domain: int) -> dict[str, Any]:
+def measure(duration: float, domain: int, params: list[str] | None = None) -> dict[str, Any]:
     """Start supervisor and echo, feed ranges, return the figures."""
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
@@ -112,16 +119,27 @@ def measure(duration: float, domain: int) -> dict[str, Any]:
     import rclpy
     from rclpy.context import Context
     from rclpy.executors import SingleThreadedExecutor
-    from rclpy.qos import qos_profile_sensor_data
+    from rclpy.qos import (
+        DurabilityPolicy,
+        qos_profile_sensor_data,
+        QoSProfile,
+        ReliabilityPolicy,
+    )
     from sensor_msgs.msg import Range
-    from std_msgs.msg import Float64MultiArray
+    from std_msgs.msg import Float64MultiArray, String
+    import yaml
 
+    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputlog import decode_inputs
     from formation_keeper.nodes import conversions as conv
 
+    load_before = list(os.getloadavg())
     env = child_environment(domain)
     sup_argv = node_command('supervisor') + [
         '--ros-args', '--params-file', str(CONFIG), '-p', 'use_stamped_cmd_vel:=true',
         '-p', 'dwell_time_check:=false']
+    for p in params or ():
+        sup_argv += ['-p', p]
     supervisor = subprocess.Popen(sup_argv, env=env, stdout=subprocess.DEVNULL,
                                   stderr=subprocess.DEVNULL)
     echo = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), '--echo'], env=env,
@@ -135,10 +153,11 @@ def measure(duration: float, domain: int) -> dict[str, Any]:
     sent: dict[float, float] = {}          # n1 value (as float32) -> send time
     seq = [0]
     measuring = [False]
-    states: list[tuple[float, float]] = []  # (tick t, held n1)
-    commands: dict[float, tuple[float, float]] = {}  # tick t -> (received monotonic, wall)
+    records: list[tuple[int, int, list[float]]] = []  # (tick, t in ns, n1 values taken in)
+    commands: dict[int, tuple[float, float]] = {}  # tick t in ns -> (received monotonic, wall)
     echoes: list[tuple[float, float]] = []   # (received, value)
-    status = [0.0]
+    status = ['']
+    config: dict[str, Any] = {}
 
     def send() -> None:
         k = seq[0] % CYCLE
@@ -157,28 +176,40 @@ def measure(duration: float, domain: int) -> dict[str, Any]:
                     sent.pop(key, None)
             pub.publish(msg)
 
-    def on_state(msg: Float64MultiArray) -> None:
-        d = conv.multiarray_to_dict(msg)
-        status[0] = d['status']
-        if measuring[0]:
-            states.append((d['t'], d['held_n1']))
+    def on_inputs(msg: Float64MultiArray) -> None:
+        dims = msg.layout.dim
+        for record in records_of(list(msg.data), [d.label for d in dims],
+                                 [d.size for d in dims]):
+            tick = decode_inputs(list(record))
+            status[0] = tick.status
+            if measuring[0]:
+                records.append((tick.tick, int(round(tick.t * 1e9)),
+                                [y for link, _, y, _ in tick.samples if link == 0]))
+
+    def on_config(msg: String) -> None:
+        config.update(yaml.safe_load(msg.data) or {})
 
     def on_cmd(msg: TwistStamped) -> None:
         if measuring[0]:
-            commands[round(conv.time_to_seconds(msg.header.stamp), 6)] = (time.monotonic(),
-                                                                         time.time())
+            stamp = msg.header.stamp
+            commands[stamp.sec * 1_000_000_000 + stamp.nanosec] = (time.monotonic(),
+                                                                   time.time())
 
     def on_echo(msg: Twist) -> None:
         if measuring[0]:
             echoes.append((time.monotonic(), float(np.float32(msg.linear.x))))
 
-    node.create_subscription(Float64MultiArray, '/supervisor/state', on_state, 100)
+    node.create_subscription(Float64MultiArray, '/supervisor/inputs', on_inputs, 1000)
+    node.create_subscription(Float64MultiArray, '/supervisor/state', lambda msg: None, 100)
+    node.create_subscription(String, '/supervisor/config', on_config, QoSProfile(
+        depth=1, reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL))
     node.create_subscription(TwistStamped, 'cmd_vel', on_cmd, 100)
     node.create_subscription(Twist, 'echo/cmd_vel', on_echo, 100)
     node.create_timer(1.0 / RANGE_RATE, send)
     try:
         end = time.monotonic() + STARTUP_TIMEOUT
-        while status[0] != Status.OK.code or node.count_subscribers('range/n1') < 2:
+        while status[0] != Status.OK or node.count_subscribers('range/n1') < 2 or not config:
             executor.spin_once(timeout_sec=0.01)
             if time.monotonic() > end:
                 raise RuntimeError('supervisor or echo did not come up')
@@ -210,38 +241,56 @@ def measure(duration: float, domain: int) -> dict[str, Any]:
         rclpy.try_shutdown(context=context)
 
     echo_lat = [t - sent[v] for t, v in echoes if v in sent]
-    ticks = sorted(commands)
+    # The tick that took each n1 sample in, and the tick after it (records arrive in order).
+    records.sort()
+    hold = str(config.get('error_hold', 'previous'))
     first_tick: list[float] = []
     reflecting: list[float] = []
-    seen: set[float] = set()
-    for t, held in sorted(states):
-        key = float(np.float32(held))
-        if key in seen or key not in sent:
-            continue
-        seen.add(key)
-        k = round(t, 6)
-        if k not in commands:
-            continue
-        first_tick.append(commands[k][0] - sent[key])
-        i = int(np.searchsorted(ticks, k, side='right'))
-        if i < len(ticks):
-            reflecting.append(commands[ticks[i]][0] - sent[key])
-    transport = [wall_rx - t for t, (_, wall_rx) in commands.items()]
+    for i, (_, t_ns, values) in enumerate(records):
+        nxt = records[i + 1][1] if i + 1 < len(records) else None
+        for value in values:
+            key = float(np.float32(value))
+            if key not in sent or t_ns not in commands:
+                continue
+            first_tick.append(commands[t_ns][0] - sent[key])
+            reflect = t_ns if hold == 'latest' else nxt
+            if reflect in commands:
+                reflecting.append(commands[reflect][0] - sent[key])
+    transport = [wall_rx - t_ns * 1e-9 for t_ns, (_, wall_rx) in commands.items()]
     period = 1.0 / 50.0
+    cpu = {'supervisor': 100.0 * (cpu1[supervisor.pid] - cpu0[supervisor.pid]) / wall,
+           'echo': 100.0 * (cpu1[echo.pid] - cpu0[echo.pid]) / wall}
+    figures = {'echo': _percentiles(echo_lat),
+               'supervisor_first_tick': _percentiles(first_tick),
+               'supervisor_first_reflecting_command': _percentiles(reflecting)}
     return {
         'machine': {'cpus': os.cpu_count(), 'python': platform.python_version(),
-                    'platform': platform.platform()},
+                    'platform': platform.platform(), 'loadavg_1_5_15_before': load_before,
+                    'loadavg_1_5_15_after': list(os.getloadavg())},
         'control_rate_hz': 50.0, 'range_rate_hz': RANGE_RATE, 'duration_s': wall,
-        'samples_sent': len(sent),
-        'echo': _percentiles(echo_lat),
-        'supervisor_first_tick': _percentiles(first_tick),
-        'supervisor_first_reflecting_command': _percentiles(reflecting),
+        'samples_sent': len(sent), 'ticks': len(records),
+        'tick_rate_hz': len(records) / wall,
+        'supervisor_parameters': {k: config.get(k) for k in ('error_hold', 'control_rate')},
+        'supervisor_node_parameters': list(params or ()),
+        **figures,
         'supervisor_tick_to_received': _percentiles(transport),
         'control_period_ms': period * 1e3,
-        'cpu_percent_of_one_core': {
-            'supervisor': 100.0 * (cpu1[supervisor.pid] - cpu0[supervisor.pid]) / wall,
-            'echo': 100.0 * (cpu1[echo.pid] - cpu0[echo.pid]) / wall},
+        'cpu_percent_of_one_core': cpu,
+        'ratio_to_echo': _ratios(figures, cpu),
     }
+
+
+def _ratios(figures: dict[str, Any], cpu: dict[str, float]) -> dict[str, float]:
+    """The supervisor's latency percentiles and CPU divided by the echo's of the same run."""
+    echo = figures['echo']
+    out: dict[str, float] = {}
+    for key in ('supervisor_first_tick', 'supervisor_first_reflecting_command'):
+        for q in ('p50_ms', 'p99_ms'):
+            if figures[key].get('count') and echo.get('count'):
+                out[f'{key}_{q[:3]}'] = figures[key][q] / echo[q]
+    if cpu['echo'] > 0.0:
+        out['cpu'] = cpu['supervisor'] / cpu['echo']
+    return out
 
 
 def _print(result: dict[str, Any]) -> None:
@@ -264,6 +313,15 @@ def _print(result: dict[str, Any]) -> None:
               f'{r["max_ms"]:8.2f}')
     cpu = result['cpu_percent_of_one_core']
     print(f'CPU (% of one core): supervisor {cpu["supervisor"]:.1f}, echo {cpu["echo"]:.1f}')
+    ratio = result['ratio_to_echo']
+    key = 'supervisor_first_reflecting_command'
+    p50, p99 = (ratio.get(f'{key}_{q}', math.nan) for q in ('p50', 'p99'))
+    print(f'ratios to the echo: first reflecting cmd_vel p50 {p50:.2f}, p99 {p99:.2f}; CPU '
+          f'{ratio.get("cpu", math.nan):.2f} '
+          f'({result["tick_rate_hz"]:.0f} ticks/s, error_hold '
+          f'{result["supervisor_parameters"]["error_hold"]}; load '
+          f'{" ".join(f"{x:.1f}" for x in result["machine"]["loadavg_1_5_15_before"])} before, '
+          f'{" ".join(f"{x:.1f}" for x in result["machine"]["loadavg_1_5_15_after"])} after)')
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -272,12 +330,15 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument('--domain-id', type=int, default=None,
                         help='ROS_DOMAIN_ID (default: the first unused of 44, 47, 50)')
     parser.add_argument('--json', type=Path, default=None, help='write the figures here')
+    parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help="a parameter of the supervisor (repeatable), e.g. "
+                        "'executor:=single_threaded'")
     parser.add_argument('--echo', action='store_true', help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
     if args.echo:
         return run_echo()
     domain = args.domain_id if args.domain_id is not None else pick_domain_from((44, 47, 50))
-    result = measure(args.duration, domain)
+    result = measure(args.duration, domain, args.param)
     _print(result)
     if args.json is not None:
         args.json.write_text(json.dumps(result, indent=2) + '\n')

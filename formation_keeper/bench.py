@@ -9,10 +9,12 @@ Benchmarks in one JSON: the supervisor's update cost, the simulator's speed, DDS
   converges, after a warm-up (:data:`WARMUP_S`); p50, p99, mean and max in microseconds;
 * **real-time factor**: simulated seconds per wall-clock second of a whole headless
   ``simulate`` run of the same scenario on one core;
-* if the files exist, ``benchmarks/bench_latency.py`` (DDS latency) and
-  ``benchmarks/bench_recorder.py`` (recorder throughput), each run as a subprocess with
-  ``--json FILE`` and merged under its name (with ``--quick``: the script's ``--quick`` or the
-  short settings of :data:`QUICK_ARGS`, each only if its ``--help`` lists the flag);
+* if the files exist, ``benchmarks/bench_latency.py`` (DDS latency: a range to the first
+  ``cmd_vel`` that reflects it, beside a bare rclpy echo, and both processes' CPU, with their
+  ratios to the echo of the same run) and ``benchmarks/bench_recorder.py`` (recorder
+  throughput), each run as a subprocess with ``--json FILE`` and merged under its name (with
+  ``--quick``: the script's ``--quick`` or the short settings of :data:`QUICK_ARGS`, each only
+  if its ``--help`` lists the flag);
 
 and writes them with a description of the machine (CPU model and count, Python, numpy, load
 average before and after) so that runs on different days and machines can be compared.
@@ -219,6 +221,22 @@ def run_external(script: Path, quick: bool, timeout: float) -> dict[str, Any]:
         return out
 
 
+def latency_summary(lat: dict[str, Any]) -> str:
+    """One line of ``bench_latency.py``'s figures: latencies and CPU, as ratios to the echo."""
+    def ms(key: str) -> str:
+        r = lat.get(key, {})
+        return (f'p50 {r["p50_ms"]:.2f} ms, p99 {r["p99_ms"]:.2f} ms' if r.get('count')
+                else 'no samples')
+    ratio = lat.get('ratio_to_echo', {})
+    key = 'supervisor_first_reflecting_command'
+    cpu = lat.get('cpu_percent_of_one_core', {})
+    p50, p99 = (ratio.get(f'{key}_{q}', math.nan) for q in ('p50', 'p99'))
+    return (f'range -> first reflecting cmd_vel {ms(key)} (x{p50:.2f}, x{p99:.2f} the '
+            f'echo\'s {ms("echo")}); CPU '
+            f'supervisor {cpu.get("supervisor", math.nan):.1f} % of a core, '
+            f'x{ratio.get("cpu", math.nan):.2f} the echo\'s {cpu.get("echo", math.nan):.1f} %')
+
+
 def run_bench(quick: bool = False, external: bool = True, config: str | Path | None = None,
               log: Callable[[str], None] = print) -> dict[str, Any]:
     """Every benchmark; the document that ``bench --out`` writes."""
@@ -240,6 +258,8 @@ def run_bench(quick: bool = False, external: bool = True, config: str | Path | N
             result = run_external(ROOT / 'benchmarks' / name, quick, timeout)
             doc[key] = result
             log(f'{name}: {result["status"]}')
+            if key == 'dds_latency' and result['status'] == 'ok':
+                log(latency_summary(result['results']))
     doc['machine']['loadavg_1_5_15_after'] = [float(x) for x in os.getloadavg()]
     return doc
 
