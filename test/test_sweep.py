@@ -64,6 +64,18 @@ def test_trials_are_reproducible_and_independent_of_what_else_varies() -> None:
     scn, sup = only[0].configs()
     assert scn.agent0_heading == pytest.approx(a[0].heading)
     assert sup.desired_distances == pytest.approx(base.supervisor.desired_distances, abs=1e-3)
+    assert not scn.tick_on_range
+
+
+def test_trials_keep_the_ticks_on_arrival_of_the_base(tmp_path: Path) -> None:
+    """A base file with tick_on_range (headless model of the node's ticks) sweeps with it."""
+    config = tmp_path / 'ticks.yaml'
+    config.write_text(CONFIG.read_text().replace('    seed: 1\n',
+                                                 '    seed: 1\n    tick_on_range: true\n', 1))
+    base = sweep.BaseScenario.from_file(config)
+    assert base.scenario.tick_on_range
+    (trial,) = sweep.make_trials(base, 1, sweep.VARY_KEYS, seed=1, controllers=['oracle'])
+    assert trial.configs()[0].tick_on_range
 
 
 def test_random_triangles_are_not_degenerate() -> None:

@@ -153,6 +153,7 @@ class Trial:
         sup = base.supervisor
         scenario_overrides = {
             'range_rate': self.rate, 'noise_std': self.noise_std, 'seed': self.seed,
+            'tick_on_range': scn.tick_on_range,       # the node's ticks on arrival, if modelled
             'noise_bound': scn.noise_bound, 'outlier_rate': scn.outlier_rate,
             'outlier_min': scn.outlier_min, 'outlier_max': scn.outlier_max,
             'dropout_rate': scn.dropout_rate, 'range_bias': list(scn.range_bias),
