@@ -169,12 +169,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           0.0, 1000.0),
     _spec('saturation_guard_factor', DOUBLE, 0.2, '',
           'The guard scales the command by this factor in one step.', 0.0, 0.95),
-    _spec('error_hold', STRING, 'previous', '',
-          'Which range error e drives the step [t_prev, t] of a tick: previous (the e of the '
-          'ranges held at the previous tick, the zero-order hold of the paper: a sample acts '
-          'from the tick after the one that takes it in) or latest (the e of the ranges held '
-          'at t: the command of the tick that takes a sample in depends on it; '
-          'docs/algorithm.md Sec. 9.1).'),
+    _spec('error_hold', STRING, 'latest', '',
+          'Which range error e drives the step [t_prev, t] of a tick: latest (the e of the '
+          'ranges held at t: the command of the tick that takes a sample in depends on it) or '
+          'previous (the e of the ranges held at the previous tick, the zero-order hold of the '
+          'paper: a sample acts from the tick after the one that takes it in). Chosen by '
+          '1000-trial sweeps (docs/algorithm.md Sec. 9.1, docs/benchmarks.md Sec. 3).'),
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
@@ -493,7 +493,7 @@ class SupervisorConfig:
     switch_hysteresis: float = 0.0
     saturation_guard_time: float = 2.0
     saturation_guard_factor: float = 0.2
-    error_hold: str = 'previous'
+    error_hold: str = 'latest'
     control_rate: float = 50.0
     min_range: float = 0.05
     max_range: float = 200.0
