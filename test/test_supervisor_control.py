@@ -96,7 +96,7 @@ class Operator(Spinner):
         self.commands: list[tuple[float, np.ndarray]] = []
         self.states: list[tuple[float, dict[str, float]]] = []
         self.diagnostics: list[tuple[float, DiagnosticStatus]] = []
-        self.inputs: list[list[float]] = []
+        self.inputs: list[Float64MultiArray] = []     # the input log's messages (batches)
         self.config: str | None = None
         self.poses: dict[str, np.ndarray] = {}
         self.track: list[tuple[float, np.ndarray, np.ndarray]] = []   # (t, agent 0, nbrs)
@@ -106,7 +106,7 @@ class Operator(Spinner):
         n.create_subscription(Float64MultiArray, 'supervisor/state', self._on_state, 10)
         n.create_subscription(DiagnosticArray, '/diagnostics', self._on_diag, 10)
         n.create_subscription(Float64MultiArray, 'supervisor/inputs',
-                              lambda m: self.inputs.append(list(m.data)), LOG_QOS)
+                              self.inputs.append, LOG_QOS)
         n.create_subscription(String, 'supervisor/config', self._on_config, LOG_QOS)
         if feed_ranges:
             self.pubs = [n.create_publisher(Range, f'range/{name}', qos_profile_sensor_data)
@@ -297,6 +297,7 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
 
     from formation_keeper.analysis.replay import replay
     from formation_keeper.bag.writer import BagWriter
+    from formation_keeper.core.inputbatch import records_of
     from formation_keeper.core.inputlog import decode_inputs
     op, _ = open_loop
     assert op.config is not None and op.inputs
@@ -304,11 +305,11 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
     writer.add_topic(f'{NAMESPACE}/supervisor/config', 'std_msgs/msg/String')
     writer.add_topic(f'{NAMESPACE}/supervisor/inputs', 'std_msgs/msg/Float64MultiArray')
     writer.write(f'{NAMESPACE}/supervisor/config', serialize_message(String(data=op.config)), 1)
-    records = list(op.inputs)
-    for k, record in enumerate(records):
-        writer.write(f'{NAMESPACE}/supervisor/inputs',
-                     serialize_message(Float64MultiArray(data=record)), 2 + k)
+    for k, msg in enumerate(op.inputs):
+        writer.write(f'{NAMESPACE}/supervisor/inputs', serialize_message(msg), 2 + k)
     writer.close()
+    records = [record for m in op.inputs for record in records_of(
+        list(m.data), [d.label for d in m.layout.dim], [d.size for d in m.layout.dim])]
     kinds = [ev.kind for r in records for ev in decode_inputs(r).events]
     assert kinds == ['enable', 'enable', 'reset'], kinds
     summary = replay(tmp_path / 'bag').summary

@@ -172,6 +172,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           0.0, 1000.0),
     _spec('saturation_guard_factor', DOUBLE, 0.2, '',
           'The guard scales the command by this factor in one step.', 0.0, 0.95),
+    _spec('error_hold', STRING, 'latest', '',
+          'Which range error e drives the step [t_prev, t] of a tick: latest (the e of the '
+          'ranges held at t: the command of the tick that takes a sample in depends on it) or '
+          'previous (the e of the ranges held at the previous tick, the zero-order hold of the '
+          'paper: a sample acts from the tick after the one that takes it in). Chosen by '
+          '1000-trial sweeps (docs/algorithm.md Sec. 9.1, docs/benchmarks.md Sec. 3).'),
     _spec('control_rate', DOUBLE, 50.0, 'Hz', 'Rate of the control loop.', 1.0, 1000.0),
     _spec('min_range', DOUBLE, 0.05, 'm', 'Ranges below this are discarded.', 0.0, 1e4),
     _spec('max_range', DOUBLE, 200.0, 'm', 'Ranges above this are discarded.', 0.0, 1e5),
@@ -271,6 +277,10 @@ SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('tick_jitter', DOUBLE, 0.0, 's',
           'Headless simulate only: each control tick runs late by a uniform draw in '
           '[0, tick_jitter] (an executor busy with other callbacks).', 0.0, 1.0),
+    _spec('tick_on_range', BOOL, False, '',
+          'Headless simulate only: the supervisor also ticks at the arrival of each range, as '
+          'the node does with its tick_on_range (the default there), and on the control '
+          'timer only after a control period without a tick; false: at control_rate only.'),
     _spec('agent0_model', STRING, 'holonomic', '',
           'The body of agent 0: holonomic (moves at the commanded linear.x, linear.y) or '
           'unicycle (linear.x along its heading, turning at angular.z).'),
@@ -449,6 +459,8 @@ SPECS_BY_NAME = {s.name: s for s in SUPERVISOR_PARAMETERS}
 SCENARIO_SPECS_BY_NAME = {s.name: s for s in SCENARIO_PARAMETERS}
 PARAMETER_SET_MODES = ('heading_cover', 'balls', 'unconstrained')
 BASE_TYPES = ('holonomic', 'unicycle')
+# Which e drives a tick's step (docs/algorithm.md Sec. 9.1).
+ERROR_HOLDS = ('previous', 'latest')
 VELOCITY_SOURCES = ('command', 'odom')
 HEADING_SOURCES = ('odom', 'command')
 
@@ -507,6 +519,7 @@ class SupervisorConfig:
     switch_hysteresis: float = 0.0
     saturation_guard_time: float = 2.0
     saturation_guard_factor: float = 0.2
+    error_hold: str = 'latest'
     control_rate: float = 50.0
     min_range: float = 0.05
     max_range: float = 200.0
@@ -553,6 +566,7 @@ class SupervisorConfig:
                               + ', '.join(PARAMETER_SET_MODES))
         if v['target_side'] not in (-1, 1):
             raise ConfigError('target_side', f'must be +1 or -1, got {v["target_side"]}')
+        _choice('error_hold', v['error_hold'], ERROR_HOLDS)
         if v['convergence_rate'] >= v['estimator_margin']:
             raise ConfigError('convergence_rate', f'lambda_0 = {v["convergence_rate"]} must be '
                               f'below estimator_margin lambda = {v["estimator_margin"]}')
@@ -646,6 +660,7 @@ class ScenarioConfig:
     seed: int = 1
     transport_delay: float = 0.0
     tick_jitter: float = 0.0
+    tick_on_range: bool = False
     agent0_model: str = 'holonomic'
     base_time_constant: float = 0.0
     max_acceleration: float = 0.0
