@@ -10,12 +10,15 @@ For every seed (the ``neighbor_sim`` section's ``seed``, written into a copy of 
   over DDS on this machine, real time), then ``analyze`` of its bag: convergence time and steady
   RMS of the truth range-error norm (``metrics.json``; the supervisor's first tick is t = 0);
 * **headless**: ``simulate`` of the same file and seed for the same duration: as the ideal
-  loop; with a fixed model of the node's timing (``--transport-delay``, ``--tick-jitter``: a
-  range reaches the supervisor and a command the base that much late, ticks run up to that much
-  late); and with the timing *measured in that live run* from its input log: the median delay
-  from a range's header stamp to its receipt by the supervisor, and the tick jitter whose model
-  (lateness uniform in [0, tick_jitter], independent per tick) has the spread of the measured
-  tick intervals.
+  loop (the control timer alone, no delays); with the node's ticks (at each range's arrival
+  when the supervisor's ``tick_on_range`` is on, its default: the scenario's
+  ``tick_on_range``) and a fixed model of the node's timing (``--transport-delay``,
+  ``--tick-jitter``: a range reaches the supervisor and a command the base that much late,
+  timer ticks run up to that much late); and with the timing *measured in that live run* from
+  its input log: the median delay from a range's header stamp to the tick that took it in
+  (ticks on arrival), or to its receipt and the tick jitter whose model (lateness uniform in
+  [0, tick_jitter], independent per tick) has the spread of the measured tick intervals (the
+  timer alone).
 
 It prints the three side by side, their medians and the ratio of the medians (the issue's target:
 live and headless within 25 %). The seeds give different noise realisations live and headless
@@ -66,10 +69,20 @@ def _figures(metrics: dict[str, Any], duration: float) -> dict[str, float]:
             'steady_rms_m': float(metrics['steady_rms_range_error_m'])}
 
 
-def measured_timing(bag: Path) -> tuple[float, float]:
-    """``(transport_delay, tick_jitter)`` of a live run, from its supervisor input log."""
+def measured_timing(bag: Path, on_range: bool) -> tuple[float, float]:
+    """
+    ``(transport_delay, tick_jitter)`` of a live run, from its supervisor input log.
+
+    With ticks at the ranges' arrival (``on_range``) the delay is the median from a range's
+    header stamp to the tick that took it in, and there is no jitter to model (the ticks follow
+    the ranges); on the timer alone it is the delay to the range's receipt, and the jitter that
+    of the tick intervals.
+    """
     reader = BagReader(bag)
     ticks = _ticks_from_input_log(reader, str(_topic(reader.topics, 'supervisor/inputs')))
+    if on_range:
+        used = [tk.t - stamp for tk in ticks for _, _, _, stamp in tk.samples if stamp > 0.0]
+        return float(np.median(used)), 0.0
     delays = [t - stamp for tk in ticks for _, t, _, stamp in tk.samples if stamp > 0.0]
     # Lateness uniform in [0, J], independent per tick, gives intervals of variance J^2 / 6.
     # (A timer that falls a period behind skips it: lateness against the schedule would
@@ -89,10 +102,21 @@ def live(config: Path, duration: float, folder: Path) -> tuple[dict[str, float],
     return _figures(analyze(bag, folder / (config.stem + '_analysis')), duration), bag
 
 
-def headless(config: Path, duration: float, delay: float, jitter: float) -> dict[str, float]:
-    """One headless run of ``config`` with the given timing model."""
+def node_ticks_on_range(config: Path) -> bool:
+    """Whether the supervisor of ``config`` ticks at the ranges' arrival (the node's default)."""
+    data = yaml.safe_load(config.read_text())
+    for key, section in data.items():
+        if key.endswith('supervisor'):
+            return bool(section.get('ros__parameters', {}).get('tick_on_range', True))
+    return True
+
+
+def headless(config: Path, duration: float, delay: float, jitter: float,
+             on_range: bool = False) -> dict[str, float]:
+    """One headless run of ``config`` with the given timing model (and the node's ticks)."""
     f = ScenarioFile.load(config, {'neighbor_sim': {'transport_delay': delay,
-                                                    'tick_jitter': jitter}})
+                                                    'tick_jitter': jitter,
+                                                    'tick_on_range': on_range}})
     res = simulate(f.scenario, f.supervisor, duration)
     return _figures(res.metrics, duration)
 
@@ -110,17 +134,21 @@ def main() -> None:
     args = parser.parse_args()
     rows = []
     started = time.perf_counter()
+    on_range = node_ticks_on_range(Path(args.config))
+    print(f'the node ticks on the control timer{" and at each range" if on_range else ""}; '
+          'headless: ideal (the timer alone, no delays), timed (--transport-delay, '
+          "--tick-jitter), measured (the live run's timing)", flush=True)
     with tempfile.TemporaryDirectory() as tmp:
         folder = Path(tmp)
         for seed in args.seeds:
             config = _with_seed(Path(args.config), seed, folder)
             figures, bag = live(config, args.duration, folder)
-            delay, jitter = measured_timing(bag)
+            delay, jitter = measured_timing(bag, on_range)
             row = {'seed': seed, 'live': figures,
                    'ideal': headless(config, args.duration, 0.0, 0.0),
                    'timed': headless(config, args.duration, args.transport_delay,
-                                     args.tick_jitter),
-                   'measured': headless(config, args.duration, delay, jitter),
+                                     0.0 if on_range else args.tick_jitter, on_range),
+                   'measured': headless(config, args.duration, delay, jitter, on_range),
                    'measured_timing': {'transport_delay_s': delay, 'tick_jitter_s': jitter}}
             rows.append(row)
             print(f'seed {seed}: ' + '  '.join(

@@ -293,6 +293,7 @@ class SupervisorBehaviour:
     def _teardown(self) -> None:
         """Destroy what :meth:`_setup` created; the core goes with it."""
         self._stop_dwell_bound()
+        self._flush_inputs()        # the input log's last batch, before its publisher goes
         destroy = {'publisher': self.destroy_publisher,
                    'lifecycle_publisher': self.destroy_lifecycle_publisher
                    if hasattr(self, 'destroy_lifecycle_publisher') else None,
@@ -537,7 +538,7 @@ class SupervisorBehaviour:
 
     def _flush_inputs(self) -> None:
         """Publish the batch of input-log records (:mod:`formation_keeper.core.inputbatch`)."""
-        batch = self._inputs_batch
+        batch = getattr(self, '_inputs_batch', None)      # None before a first set-up
         if not batch:
             return
         data = array('d', join_records(batch))
