@@ -471,3 +471,29 @@ def test_serialized_loop_messages_are_what_rclpy_decodes() -> None:
     assert plain.verified()
     assert deserialize_message(plain.encode((0.1, -0.2, 0.3)), Twist) == \
         conv.base_twist_to_twist((0.1, -0.2, 0.3))
+
+
+def test_callbacks_after_a_teardown_do_nothing(context: Context) -> None:
+    """
+    The events executor may deliver what a subscription, timer or service had queued after a
+    lifecycle clean-up destroyed it: each such call returns without touching the (gone) core
+    (a fresh-suite run saw the lifecycle node die of one, 'NoneType' has no 'add_range').
+    """
+    from rclpy.serialization import serialize_message
+    from std_srvs.srv import Trigger
+
+    node = SupervisorNode(context=context, parameter_overrides=_overrides())
+    try:
+        node._teardown()
+        assert node.supervisor is None
+        data = serialize_message(conv.range_message(5.0, 0.0, 'base_link', 0.05, 200.0, 0.0))
+        node._on_range(0, data)
+        node._on_odom(conv.odometry_message((0.0, 0.0), 0.0, (0.0, 0.0, 0.0), 0.0))
+        node._on_tick()
+        node._on_deferred_tick()
+        node._on_watchdog()
+        node._on_diagnostics()
+        response = node._on_reset(Trigger.Request(), Trigger.Response())
+        assert not response.success and 'not configured' in response.message
+    finally:
+        node.destroy_node()

@@ -423,6 +423,10 @@ class SupervisorBehaviour:
 
     # ------------------------------------------------------------------------ callbacks
     def _on_range(self, link: int, msg: Range | bytes) -> None:
+        # The events executor may still deliver what a destroyed subscription or timer had
+        # queued when a lifecycle clean-up tore the set-up down: such a call does nothing.
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         t = self._now()
         sample = (self._range_wire.sample(msg) if isinstance(msg, bytes) and self._range_wire
                   else conv.range_sample(msg))
@@ -445,6 +449,8 @@ class SupervisorBehaviour:
                 self._deferred_timer.reset()
 
     def _on_odom(self, msg: Odometry) -> None:
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         t = self._now()
         yaw, vx, vy, wz = conv.odometry_sample(msg)
         # Non-finite values are refused and counted by the core (the drive's counters).
@@ -452,6 +458,8 @@ class SupervisorBehaviour:
         self._odometry.append((t, yaw, vx, vy, wz))
 
     def _on_watchdog(self) -> None:
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         silent = time.monotonic() - self._last_tick_wall
         if silent <= self.config.stale_timeout:
             return
@@ -472,9 +480,13 @@ class SupervisorBehaviour:
             self._diag_pub.publish(msg)
 
     def _on_tick(self) -> None:
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         self._control_tick(self._now())
 
     def _on_deferred_tick(self) -> None:
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         self._deferred_timer.cancel()
         if not self._control_tick(self._now(), from_range=True):
             self._range_ticks.pending = False
@@ -605,6 +617,8 @@ class SupervisorBehaviour:
         return {}
 
     def _on_diagnostics(self) -> None:
+        if self.supervisor is None:     # an entity of a cleaned-up set-up, called late
+            return
         self._poll_dwell_bound()
         t = self._now()
         state = self.supervisor.snapshot(t)
@@ -673,6 +687,10 @@ class SupervisorBehaviour:
     def _on_reset(self, request: Trigger.Request,
                   response: Trigger.Response) -> Trigger.Response:
         """``~/reset``: start from scratch (every state to its initial value, counters kept)."""
+        if self.supervisor is None:
+            response.success = False
+            response.message = 'not configured: nothing to reset'
+            return response
         self.supervisor.restart()
         self._event(RESET)
         self._publish_command((0.0, 0.0, 0.0), self._now())
