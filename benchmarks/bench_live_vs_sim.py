@@ -98,7 +98,8 @@ def live(config: Path, duration: float, folder: Path) -> tuple[dict[str, float],
            str(duration), '--bag', str(bag)]
     proc = subprocess.run(cmd, capture_output=True, text=True, timeout=duration + 120)
     if proc.returncode != 0:
-        raise RuntimeError(f'launch failed ({proc.returncode}): {proc.stderr[-2000:]}')
+        raise RuntimeError(f'launch failed ({proc.returncode}): '
+                           f'{(proc.stdout + proc.stderr)[-2000:]}')
     return _figures(analyze(bag, folder / (config.stem + '_analysis')), duration), bag
 
 
