@@ -463,18 +463,25 @@ class SupervisorBehaviour:
         silent = time.monotonic() - self._last_tick_wall
         if silent <= self.config.stale_timeout:
             return
+        # On sim time the node clock stops with /clock; on the system clock the timers cannot
+        # stop, so a silence that long means the process did not get the CPU (or was blocked).
+        sim_time = bool(self.get_parameter('use_sim_time').value)
         if not self._clock_stalled:
             self._clock_stalled = True
             self.get_logger().warning(
-                f'no control tick for {silent:.2f} s: the node clock has stopped (is /clock '
-                'still published?); commanding zero')
+                f'no control tick for {silent:.2f} s: '
+                + ('the node clock has stopped (is /clock still published?)' if sim_time else
+                   'the process was starved of CPU or blocked (is the machine overloaded?)')
+                + '; commanding zero')
         self._publish_command((0.0, 0.0, 0.0), self._now())
         now = time.monotonic()
         if now - self._stall_reported >= 1.0:
             self._stall_reported = now
             status = conv.diagnostic_status(
                 DIAGNOSTIC_NAME, self.get_fully_qualified_name(), DiagnosticStatus.STALE,
-                f'node clock stopped for {silent:.1f} s: commanding zero', [])
+                (f'node clock stopped for {silent:.1f} s' if sim_time else
+                 f'no control tick for {silent:.1f} s (CPU starved?)') + ': commanding zero',
+                [])
             msg = DiagnosticArray(status=[status])
             msg.header.stamp = conv.seconds_to_time(self._now())
             self._diag_pub.publish(msg)
