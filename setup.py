@@ -28,6 +28,7 @@ setup(
             'supervisor = formation_keeper.nodes.supervisor:main',
             'supervisor_lifecycle = formation_keeper.nodes.supervisor_lifecycle:main',
             'neighbor_sim = formation_keeper.nodes.neighbor_sim:main',
+            'formation_sim = formation_keeper.nodes.formation_sim:main',
             'recorder = formation_keeper.nodes.recorder:main',
             'range_adapter = formation_keeper.nodes.range_adapter:main',
             'formation-keeper = formation_keeper.cli:main',

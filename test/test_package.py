@@ -23,7 +23,8 @@ from ros_util import pick_test_domain
 
 ROOT = Path(__file__).resolve().parents[1]
 DOMAIN_ID = str(pick_test_domain('FK_TEST_DOMAIN_ID_PACKAGE'))
-EXECUTABLES = ('supervisor', 'supervisor_lifecycle', 'neighbor_sim', 'recorder', 'range_adapter')
+EXECUTABLES = ('supervisor', 'supervisor_lifecycle', 'neighbor_sim', 'formation_sim', 'recorder',
+               'range_adapter')
 RESOLVE = ('import os, sys\n'
            'from ament_index_python.packages import get_package_prefix\n'
            'prefix = get_package_prefix("formation_keeper")\n'

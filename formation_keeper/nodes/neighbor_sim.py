@@ -48,10 +48,8 @@ from geometry_msgs.msg import PoseStamped, Twist, TwistStamped
 from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.typing import NDArray
-from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
 from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
-from rosgraph_msgs.msg import Clock as ClockMsg
 from sensor_msgs.msg import Range
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -70,6 +68,7 @@ from formation_keeper.nodes.params import (
     run_node,
     spec_values,
 )
+from formation_keeper.nodes.sim_clock import Every, odometry, SimClock
 
 FloatArray = NDArray[np.float64]
 
@@ -97,19 +96,10 @@ class NeighborSimNode(Node):
         self.config = ScenarioConfig.from_params(
             spec_values(values, NEIGHBOR_SIM_NODE_PARAMETERS))
         cfg = self.config
-        self.publish_clock = bool(values['publish_clock'])
-        self.time_scale = float(values['time_scale'])
-        self.world_frame = str(values['world_frame'])
-        self.range_min = float(values['range_min'])
-        self.range_max = float(values['range_max'])
-        if self.range_min >= self.range_max:
-            raise ConfigError('range_max', f'must exceed range_min ({self.range_min} m)')
-        if self.publish_clock and self.get_parameter('use_sim_time').value:
-            raise ConfigError('publish_clock', 'the node that publishes /clock must not use sim '
-                              'time: set use_sim_time false for neighbor_sim')
-        if not self.publish_clock and self.time_scale != 1.0:
-            self.get_logger().warning('time_scale has no effect without publish_clock: the '
-                                      'simulation follows the node clock')
+        self.clock = SimClock(self, values)
+        self.world_frame = self.clock.world_frame
+        self.range_min = self.clock.range_min
+        self.range_max = self.clock.range_max
         desired = values['desired_distances']
         if desired and len(desired) != cfg.n:
             raise ConfigError('desired_distances', f'expected {cfg.n} values (one per '
@@ -133,12 +123,9 @@ class NeighborSimNode(Node):
         self.samples_published = 0
         self.samples_dropped = 0
 
-        self._steady = Clock(clock_type=ClockType.STEADY_TIME)
-        self._wall0: float | None = None   # own clock at the first step
-        self._epoch = 0.0                  # stamp time of simulated t = 0
-        self._next_pose = 0.0
-        self._next_marker = 0.0
-        self._next_odom = 0.0
+        self._pose_every = Every(1.0 / POSE_RATE)
+        self._marker_every = Every(1.0 / MARKER_RATE)
+        self._odom_every = Every(self.odom_period)
 
         self._range_pubs = [self.create_publisher(Range, f'range/{name}',
                                                   qos_profile_sensor_data)
@@ -150,31 +137,16 @@ class NeighborSimNode(Node):
         self._marker_pub = self.create_publisher(MarkerArray, 'truth/markers', 10)
         self._error_pub = (self.create_publisher(Float64, 'truth/range_error', 10)
                            if self.desired is not None else None)
-        self._clock_pub = (self.create_publisher(ClockMsg, '/clock', 10)
-                           if self.publish_clock else None)
         self.create_subscription(Twist, 'cmd_vel', self._on_twist, COMMAND_QOS)
         self.create_subscription(TwistStamped, 'cmd_vel_stamped', self._on_twist_stamped,
                                  COMMAND_QOS)
         self.create_timer(1.0 / float(values['sim_rate']), self._on_step)
-        clock = (f'publishing /clock at {self.time_scale:g}x wall time' if self.publish_clock
-                 else 'on the node clock')
+        clock = self.clock.describe()
         self.get_logger().info(
             f'{cfg.n} neighbours ({", ".join(cfg.neighbor_names)}), ranges at '
             f'{cfg.range_rate:g} Hz per link, noise std {cfg.noise_std:g} m, '
             f'{float(values["sim_rate"]):g} steps/s {clock}; truth/range_error '
             + ('published' if self.desired is not None else 'off (no desired_distances)'))
-
-    # ----------------------------------------------------------------------------- time
-    def _own_seconds(self) -> float:
-        clock = self._steady if self.publish_clock else self.get_clock()
-        return clock.now().nanoseconds * 1e-9
-
-    def _sim_time(self) -> float | None:
-        """Simulated seconds since the start (None before the first step)."""
-        if self._wall0 is None:
-            return None
-        elapsed = self._own_seconds() - self._wall0
-        return elapsed * self.time_scale if self.publish_clock else elapsed
 
     # ------------------------------------------------------------------------ callbacks
     def _on_twist(self, msg: Twist) -> None:
@@ -189,7 +161,7 @@ class NeighborSimNode(Node):
             self.get_logger().warning('non-finite velocity command treated as zero',
                                       throttle_duration_sec=1.0)
             velocity = (0.0, 0.0, 0.0)
-        t = self._sim_time()
+        t = self.clock.sim_time()
         if t is None:
             return
         self._advance_to(t)
@@ -197,29 +169,18 @@ class NeighborSimNode(Node):
         self.command_expiry = t + COMMAND_TIMEOUT
 
     def _on_step(self) -> None:
-        own = self._own_seconds()
-        if self._wall0 is None:
-            self._wall0 = own
-            self._epoch = 0.0 if self.publish_clock else own
-        t = self._sim_time()
-        assert t is not None
-        if self._clock_pub is not None:
-            self._clock_pub.publish(conv.clock_message(self._epoch + t))
-        if t < self.body.t:
-            self.get_logger().warning('clock went backwards: step skipped',
-                                      throttle_duration_sec=1.0)
+        step = self.clock.step(self.body.t)
+        if step is None:
             return
+        own, t = step
         self._advance_to(t)
-        if own >= self._next_odom:
-            self._next_odom = max(self._next_odom + self.odom_period, own)
+        if self._odom_every.due(own):
             self._publish_odometry(t)
-        if own >= self._next_pose:
-            self._next_pose = max(self._next_pose + 1.0 / POSE_RATE, own)
+        if self._pose_every.due(own):
             self._publish_truth(t)
-        if own >= self._next_marker:
-            self._next_marker = max(self._next_marker + 1.0 / MARKER_RATE, own)
+        if self._marker_every.due(own):
             self._marker_pub.publish(conv.formation_markers(
-                self.body.tag_position(), self.truth.neighbors(t), self._epoch + t,
+                self.body.tag_position(), self.truth.neighbors(t), self.clock.epoch + t,
                 self.world_frame))
 
     # ---------------------------------------------------------------------------- truth
@@ -247,7 +208,7 @@ class NeighborSimNode(Node):
                 if math.isnan(y):
                     continue   # a dropout: nothing is sent
                 self._range_pubs[link].publish(conv.range_message(
-                    float(y), self._epoch + float(ts), RANGE_FRAME, self.range_min,
+                    float(y), self.clock.epoch + float(ts), RANGE_FRAME, self.range_min,
                     self.range_max, self.variance))
                 self.samples_published += 1
         self.body.advance(t, command)
@@ -275,7 +236,7 @@ class NeighborSimNode(Node):
                 np.array(all_links, dtype=np.int64)[order])
 
     def _publish_truth(self, t: float) -> None:
-        stamp = self._epoch + t
+        stamp = self.clock.epoch + t
         neighbors = self.truth.neighbors(t)
         self._agent0_pub.publish(conv.pose_stamped(self.body.tag_position(), self.body.psi,
                                                    stamp, self.world_frame))
@@ -289,13 +250,8 @@ class NeighborSimNode(Node):
 
     def _publish_odometry(self, t: float) -> None:
         """Agent 0's odometry (REP 105): pose relative to its start pose, twist in base_link."""
-        body = self.body
-        yaw, vx, vy, wz = body.odometry(self.odom_rng)
-        c, s = math.cos(body.psi0), math.sin(body.psi0)
-        dx, dy = body.x - self.base0[0], body.y - self.base0[1]
-        position = (c * dx + s * dy, -s * dx + c * dy)
-        self._odom_pub.publish(conv.odometry_message(position, yaw, (vx, vy, wz),
-                                                     self._epoch + t))
+        self._odom_pub.publish(odometry(self.body, self.base0, self.odom_rng,
+                                        self.clock.epoch + t))
 
 
 def main(args: list[str] | None = None) -> int:
