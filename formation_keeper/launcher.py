@@ -45,7 +45,8 @@ from typing import Any, IO, Mapping, Sequence
 from formation_keeper import entry
 from formation_keeper.core.config import ScenarioFile
 from formation_keeper.core.design import parameter_set_for
-from formation_keeper.core.errors import FormationKeeperError
+from formation_keeper.core.errors import ConfigError, FormationKeeperError
+from formation_keeper.core.formation import Formation, formation_from_sections, formation_sections
 from formation_keeper.core.metrics import convergence_time, DEFAULT_THRESHOLD
 
 PACKAGE = 'formation_keeper'
@@ -60,6 +61,8 @@ SIGTERM_TIMEOUT = 3.0
 # Wall seconds between progress lines, and the longest wait for the first truth message.
 PROGRESS_PERIOD = 5.0
 STARTUP_TIMEOUT = 30.0
+# The thresholds (m) of each follower's line in a formation's summary.
+FOLLOWER_THRESHOLDS = (0.1, DEFAULT_THRESHOLD)
 # Spin timeout of the launcher's own loop (s): how fast it notices a signal or a dead child.
 LOOP_PERIOD = 0.1
 EXIT_OK = entry.EXIT_OK
@@ -250,6 +253,95 @@ def node_arguments(config_path: Path, desired: Sequence[float], time_scale: floa
     return out
 
 
+@dataclass(frozen=True)
+class ChildSpec:
+    """One node of a launch: its label (``[label]`` in the output), executable and arguments."""
+
+    label: str
+    executable: str
+    arguments: tuple[str, ...]
+    role: str                            # 'recorder', 'simulator' or 'supervisor'
+
+
+@dataclass(frozen=True)
+class LaunchPlan:
+    """
+    The nodes of a run, in start order (recorder, simulator, supervisors), and what the
+    launcher waits for: the topics the recorder must take before any supervisor starts, and
+    the supervisors' namespaces (``''`` for the single agent).
+    """
+
+    children: tuple[ChildSpec, ...]
+    recorded_before_control: tuple[str, ...]
+    namespaces: tuple[str, ...]
+
+    def of_role(self, role: str) -> list[ChildSpec]:
+        """The children of one role, in start order."""
+        return [c for c in self.children if c.role == role]
+
+
+def single_agent_plan(config_path: Path, scenario: ScenarioFile, time_scale: float,
+                      bag_path: Path | None) -> LaunchPlan:
+    """``neighbor_sim``, ``supervisor`` and (``bag_path``) ``recorder`` of a single-agent file."""
+    arguments = node_arguments(config_path, scenario.supervisor.desired_distances, time_scale,
+                               bag_path)
+    roles = {'recorder': 'recorder', 'neighbor_sim': 'simulator', 'supervisor': 'supervisor'}
+    children = tuple(ChildSpec(name, name, tuple(arguments[name]), roles[name])
+                     for name in ('recorder', 'neighbor_sim', 'supervisor') if name in arguments)
+    topics = ('/truth/agent0',) + tuple(f'/range/{n}' for n in scenario.supervisor.neighbor_names)
+    return LaunchPlan(children, topics, ('',))
+
+
+def formation_plan(config_path: Path, formation: Formation, time_scale: float,
+                   bag_path: Path | None) -> LaunchPlan:
+    """
+    A formation file's nodes: ``formation_sim`` (``-p formation_file:=CONFIG``), one
+    ``supervisor`` per follower in its namespace (``--params-file CONFIG -r __ns:=/<f>``: the
+    node ``/<f>/supervisor`` takes exactly its own section) and (``bag_path``) the recorder.
+    """
+    sim_time = time_scale != 1.0
+    base = ['--ros-args', '--params-file', str(config_path)]
+    use_sim_time = ['-p', 'use_sim_time:=true'] if sim_time else []
+    sim = ['--ros-args', '-p', f'formation_file:={config_path}']
+    if sim_time:
+        sim += ['-p', 'publish_clock:=true', '-p', f'time_scale:={_yaml_float(time_scale)}']
+    children = []
+    if bag_path is not None:
+        children.append(ChildSpec('recorder', 'recorder', tuple(
+            base + ['-p', f'bag_path:={bag_path}'] + use_sim_time), 'recorder'))
+    children.append(ChildSpec('formation_sim', 'formation_sim', tuple(sim), 'simulator'))
+    names = formation.follower_names
+    for k in formation.order:      # placement order: a follower's neighbours start first
+        f = formation.followers[k]
+        children.append(ChildSpec(f'{f.name}/supervisor', 'supervisor', tuple(
+            base + ['-r', f'__ns:=/{f.name}'] + use_sim_time), 'supervisor'))
+    topics = tuple(f'/truth/{n}' for n in names) + tuple(
+        f'/{f.name}/range/{n}' for f in formation.followers for n in f.supervisor.neighbor_names)
+    return LaunchPlan(tuple(children), topics, tuple(formation.follower_names))
+
+
+def load_plan(config: Path, time_scale: float, bag_path: Path | None) -> LaunchPlan:
+    """
+    The plan of ``config``: a formation file (its truth section has ``follower_names``) or a
+    single-agent file; raises :class:`FormationKeeperError` (a :class:`ConfigError` names the
+    parameter) before anything starts.
+    """
+    sections = formation_sections(config)
+    if sections is not None:
+        try:
+            formation = formation_from_sections(sections)
+        except ConfigError:
+            raise
+        except FormationKeeperError as exc:
+            raise FormationKeeperError(f'{config}: {exc}') from None
+        return formation_plan(config, formation, time_scale, bag_path)
+    scenario = ScenarioFile.load(config)
+    # The geometry and the parameter set too, so that a co-linear shape is refused here,
+    # not by a supervisor that dies after the simulator started.
+    parameter_set_for(scenario.supervisor)
+    return single_agent_plan(config, scenario, time_scale, bag_path)
+
+
 def child_environment(domain: int, extra_env: Mapping[str, str] | None = None
                       ) -> dict[str, str]:
     """The children's environment: ours, ``extra_env``, the domain, localhost discovery."""
@@ -272,7 +364,7 @@ def child_environment(domain: int, extra_env: Mapping[str, str] | None = None
 class _RangeErrorWatch:
     """The launcher's own rclpy participant: follows ``truth/range_error``."""
 
-    def __init__(self, domain: int) -> None:
+    def __init__(self, domain: int, namespaces: Sequence[str] = ('',)) -> None:
         import rclpy
         from rclpy.context import Context
         from rclpy.executors import SingleThreadedExecutor
@@ -288,10 +380,23 @@ class _RangeErrorWatch:
         self.times: list[float] = []
         self.errors: list[float] = []
         self.node.create_subscription(Float64, 'truth/range_error', self._on_error, 10)
+        #: A formation's followers' own errors (``/<f>/truth/range_error``), by namespace.
+        self.followers: dict[str, tuple[list[float], list[float]]] = {}
+        for ns in namespaces:
+            if ns:
+                self.followers[ns] = ([], [])
+                self.node.create_subscription(
+                    Float64, f'/{ns}/truth/range_error',
+                    lambda msg, ns=ns: self._on_follower_error(ns, msg), 10)
 
     def _on_error(self, msg: Any) -> None:
         self.times.append(time.monotonic())
         self.errors.append(float(msg.data))
+
+    def _on_follower_error(self, ns: str, msg: Any) -> None:
+        times, errors = self.followers[ns]
+        times.append(time.monotonic())
+        errors.append(float(msg.data))
 
     def spin_once(self, timeout: float) -> None:
         """Process callbacks for up to ``timeout`` s."""
@@ -321,14 +426,6 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     process for its own participant.
     """
     config = Path(config_path if config_path is not None else default_config_path()).resolve()
-    try:
-        scenario = ScenarioFile.load(config)
-        # The geometry and the parameter set too, so that a co-linear shape is refused here,
-        # not by a supervisor that dies after the simulator started.
-        parameter_set_for(scenario.supervisor)
-    except FormationKeeperError as exc:
-        _say(f'error: {exc}', out)
-        return EXIT_BAD_CONFIG
     if duration is not None and not (duration > 0.0 and math.isfinite(duration)):
         _say(f'error: duration must be positive, got {duration}', out)
         return EXIT_BAD_CONFIG
@@ -339,9 +436,14 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     if record:
         bag_path = Path(bag_dir if bag_dir is not None
                         else Path('bags') / time.strftime('%Y%m%d-%H%M%S')).resolve()
-        if bag_path.exists():
-            _say(f'error: bag {bag_path} already exists: choose a new path', out)
-            return EXIT_BAD_CONFIG
+    try:
+        plan = load_plan(config, time_scale, bag_path)
+    except FormationKeeperError as exc:
+        _say(f'error: {exc}', out)
+        return EXIT_BAD_CONFIG
+    if bag_path is not None and bag_path.exists():
+        _say(f'error: bag {bag_path} already exists: choose a new path', out)
+        return EXIT_BAD_CONFIG
     domain = pick_domain() if domain_id is None else int(domain_id)
     env = child_environment(domain, extra_env)
     os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'LOCALHOST'
@@ -356,8 +458,6 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     if threading.current_thread() is threading.main_thread():
         previous = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
 
-    arguments = node_arguments(config, scenario.supervisor.desired_distances, time_scale,
-                               bag_path)
     length = f'{duration:g} s' if duration is not None else 'until Ctrl-C'
     _say(f'config {config}, ROS_DOMAIN_ID {domain}, {length} at {time_scale:g}x, '
          + (f'bag {bag_path}' if bag_path else 'not recording'), out)
@@ -365,27 +465,30 @@ def run_launch(config_path: str | os.PathLike[str] | None, duration: float | Non
     watch: _RangeErrorWatch | None = None
     failures: list[str] = []
     try:
-        watch = _RangeErrorWatch(domain)
-        # The recorder first, and the supervisor only once the recorder takes the truth and the
-        # ranges, so that the bag holds the whole controlled run (analyze and replay need it).
-        names = scenario.supervisor.neighbor_names
-        for name in ('recorder', 'neighbor_sim', 'supervisor'):
-            if name not in arguments:
-                continue
-            if name == 'supervisor' and 'recorder' in children:
-                topics = ['/truth/agent0'] + [f'/range/{n}' for n in names]
+        watch = _RangeErrorWatch(domain, plan.namespaces)
+        # The recorder first, and the supervisors only once the recorder takes the truth and
+        # the ranges, so that the bag holds the whole controlled run (analyze and replay need
+        # it).
+        waited = False
+        for child in plan.children:
+            if child.role == 'supervisor' and 'recorder' in children and not waited:
+                waited = True
+                topics = list(plan.recorded_before_control)
                 if not _wait_for_subscribers(watch, topics, children, stop):
                     failures.append('the recorder did not subscribe to '
                                     f'{", ".join(topics)} within {STARTUP_TIMEOUT:g} s')
                     break
-            argv = node_command(name) + arguments[name]
-            children[name] = LaunchedProcess.start(name, argv, env, out=out)
-            _say(f'started {name} (pid {children[name].pid}): {" ".join(argv)}', out)
+            argv = node_command(child.executable) + list(child.arguments)
+            children[child.label] = LaunchedProcess.start(child.label, argv, env, out=out)
+            _say(f'started {child.label} (pid {children[child.label].pid}): {" ".join(argv)}',
+                 out)
         wall = duration / time_scale if duration is not None else None
         if not failures:
             failures = _supervise(children, watch, wall, time_scale, stop, out)
     finally:
-        failures += _stop_all(children, out)
+        order = [c.label for role in ('supervisor', 'simulator', 'recorder')
+                 for c in plan.of_role(role)]
+        failures += _stop_all(children, order, out)
         for sig, handler in previous.items():
             signal.signal(sig, handler)
         if watch is not None:
@@ -419,6 +522,7 @@ def _supervise(children: Mapping[str, LaunchedProcess], watch: _RangeErrorWatch,
     started = time.monotonic()
     deadline: float | None = None
     next_progress = started + PROGRESS_PERIOD
+    cpu0: dict[str, float] = {}
     while not stop['signal']:
         watch.spin_once(LOOP_PERIOD)
         now = time.monotonic()
@@ -430,22 +534,58 @@ def _supervise(children: Mapping[str, LaunchedProcess], watch: _RangeErrorWatch,
             deadline = watch.times[0] + (wall_duration if wall_duration is not None
                                          else math.inf)
             next_progress = watch.times[0] + PROGRESS_PERIOD
+            cpu0 = {'': now, **_cpu_seconds(children)}
             _say('simulation running', out)
         if deadline is None and now - started > STARTUP_TIMEOUT:
             return [f'no truth/range_error within {STARTUP_TIMEOUT:g} s of the start']
         if deadline is not None and now >= deadline:
-            return []
+            break
         if deadline is not None and now >= next_progress:
             next_progress += PROGRESS_PERIOD
             t = (watch.times[-1] - watch.times[0]) * time_scale
             _say(f't = {t:.1f} s: range error {watch.errors[-1]:.4f} m', out)
+    if cpu0:
+        _report_cpu(cpu0, _cpu_seconds(children), time.monotonic() - cpu0[''], out)
     return []
 
 
-def _stop_all(children: Mapping[str, LaunchedProcess], out: IO[str] | None) -> list[str]:
-    """Stop supervisor, simulator, recorder in that order; return failure lines."""
+def proc_cpu_seconds(pid: int) -> float:
+    """``utime + stime`` of process ``pid`` in seconds (fields 14 and 15 of /proc/<pid>/stat)."""
+    with open(f'/proc/{pid}/stat') as f:
+        fields = f.read().rsplit(')', 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
+
+
+def _cpu_seconds(children: Mapping[str, LaunchedProcess]) -> dict[str, float]:
+    """CPU seconds used so far by each running child (Linux /proc; none elsewhere)."""
+    out = {}
+    for name, proc in children.items():
+        try:
+            out[name] = proc_cpu_seconds(proc.pid)
+        except (OSError, ValueError, IndexError):
+            continue
+    return out
+
+
+def _report_cpu(start: Mapping[str, float], end: Mapping[str, float], wall: float,
+                out: IO[str] | None) -> None:
+    """One line: each child's CPU over the run in % of one core, and the load average."""
+    if wall <= 0.0:
+        return
+    shares = [f'{name} {100.0 * (end[name] - start[name]) / wall:.1f}'
+              for name in end if name in start]
+    try:
+        load = ', load average ' + ' '.join(f'{v:.2f}' for v in os.getloadavg())
+    except OSError:
+        load = ''
+    _say(f'CPU over {wall:.1f} s (% of one core): {", ".join(shares)}{load}', out)
+
+
+def _stop_all(children: Mapping[str, LaunchedProcess], order: Sequence[str],
+              out: IO[str] | None) -> list[str]:
+    """Stop the children in ``order`` (supervisors, simulator, recorder); return failures."""
     failures = []
-    for name in ('supervisor', 'neighbor_sim', 'recorder'):
+    for name in order:
         proc = children.get(name)
         if proc is None:
             continue
@@ -475,6 +615,19 @@ def _summary(watch: _RangeErrorWatch, time_scale: float, bag_path: Path | None,
                      else f'not settled below {DEFAULT_THRESHOLD:g} m')
         _say(f'final range error {err[-1]:.4f} m (truth) after {t[-1]:.1f} s; initial '
              f'{err[0]:.3f} m, min {err.min():.4f} m; {conv_text}', out)
+        for ns, (times, errors) in watch.followers.items():
+            if not errors:
+                _say(f'{ns}: no {ns}/truth/range_error received', out)
+                continue
+            tf = (np.array(times) - watch.times[0]) * time_scale
+            ef = np.array(errors)
+            below = []
+            for threshold in FOLLOWER_THRESHOLDS:
+                c = convergence_time(tf, ef, threshold)
+                below.append(f'below {threshold:g} m from t = {c:.1f} s' if c is not None
+                             else f'not settled below {threshold:g} m')
+            _say(f'{ns}: final range error {ef[-1]:.4f} m, initial {ef[0]:.3f} m; '
+                 + ', '.join(below), out)
     if bag_path is not None:
         state = 'closed' if (bag_path / 'metadata.yaml').exists() else 'NOT closed'
         _say(f'bag {bag_path} ({state})', out)
