@@ -244,7 +244,17 @@ def cmd_analyze(args: argparse.Namespace) -> int:
     """Metrics and plots of a recorded run."""
     from formation_keeper.analysis.report import analyze
     metrics = analyze(args.bag, args.out, args.params, args.threshold)
-    print(f'from {metrics["metrics_source"]}: {_metrics_line(metrics)}')
+    if 'formation' in metrics:
+        for name, m in metrics['followers'].items():
+            print(f'{name}: {_metrics_line(m)}')
+            if 'error' in m['replay']:
+                print(f'warning: {name} not replayed, so no switches or gate verdicts: '
+                      f'{m["replay"]["error"]}', file=sys.stderr)
+        print(f'formation (worst follower, from {metrics["metrics_source"]}): '
+              f'{_metrics_line(metrics["formation"])}; slowest '
+              f'{metrics["formation"]["slowest_follower"]}')
+    else:
+        print(f'from {metrics["metrics_source"]}: {_metrics_line(metrics)}')
     if 'error' in metrics.get('replay', {}):
         print(f'warning: no replay, so no switches or gate verdicts: '
               f'{metrics["replay"]["error"]}', file=sys.stderr)

@@ -31,6 +31,7 @@ import yaml
 
 from formation_keeper.core.config import (
     load_params_file,
+    load_params_sections,
     SUPERVISOR_PARAMETERS,
     SupervisorConfig,
 )
@@ -68,15 +69,22 @@ class ReplayResult:
     pset: ParameterSet | None = None     # the replayed supervisor's parameter set P
 
 
-def _topic(topics: Iterable[str], suffix: str) -> str | None:
+def _topic(topics: Iterable[str], suffix: str, namespace: str | None = None) -> str | None:
+    """
+    The topic ending in ``suffix`` (the first in sorted order), or with ``namespace`` exactly
+    ``/<namespace>/<suffix>``.
+    """
+    if namespace is not None:
+        exact = f'/{namespace}/{suffix.lstrip("/")}'
+        return exact if exact in set(topics) else None
     found = sorted(t for t in topics if t == suffix or t.endswith('/' + suffix.lstrip('/')))
     return found[0] if found else None
 
 
-def recorded_config(reader: Any) -> dict[str, Any] | None:
+def recorded_config(reader: Any, namespace: str | None = None) -> dict[str, Any] | None:
     """The supervisor parameters recorded on ``.../supervisor/config``, if any."""
     from formation_keeper.ros_messages import deserialize
-    topic = _topic(reader.topics, 'supervisor/config')
+    topic = _topic(reader.topics, 'supervisor/config', namespace)
     if topic is None:
         return None
     for msg in reader.messages([topic]):
@@ -87,14 +95,24 @@ def recorded_config(reader: Any) -> dict[str, Any] | None:
     return None
 
 
-def supervisor_params(reader: Any, params_file: str | Path | None) -> tuple[dict[str, Any], str]:
-    """Parameters for the replay: ``params_file``'s supervisor section, else the recorded ones."""
+def supervisor_params(reader: Any, params_file: str | Path | None,
+                      namespace: str | None = None) -> tuple[dict[str, Any], str]:
+    """
+    Parameters for the replay: ``params_file``'s supervisor section (with ``namespace``, its
+    ``/<namespace>/supervisor`` section), else the recorded ones.
+    """
+    if params_file is not None and namespace is not None:
+        wanted = f'{namespace}/supervisor'
+        for key, section in load_params_sections(params_file):
+            if key.strip('/') == wanted:
+                return section, str(params_file)
+        raise FormationKeeperError(f'{params_file}: no "/{wanted}" section')
     if params_file is not None:
         sections = load_params_file(params_file)
         if 'supervisor' not in sections:
             raise FormationKeeperError(f'{params_file}: no "supervisor" section')
         return sections['supervisor'], str(params_file)
-    params = recorded_config(reader)
+    params = recorded_config(reader, namespace)
     if params is None:
         raise FormationKeeperError(
             f'bag {reader.path} holds no recorded supervisor parameters (topic '
@@ -115,11 +133,12 @@ def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
     return ticks
 
 
-def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
+def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig,
+                       namespace: str | None = None) -> list[Tick]:
     from formation_keeper.ros_messages import deserialize
     topics = {}
     for i, name in enumerate(cfg.neighbor_names):
-        topic = _topic(reader.topics, f'range/{name}')
+        topic = _topic(reader.topics, f'range/{name}', namespace)
         if topic is not None:
             topics[topic] = i
     if not topics:
@@ -149,19 +168,23 @@ def _ticks_from_ranges(reader: Any, cfg: SupervisorConfig) -> list[Tick]:
     return ticks
 
 
-def replay(bag: str | Path, params_file: str | Path | None = None) -> ReplayResult:
-    """Re-run the core supervisor on a bag's recorded inputs (see the module docstring)."""
+def replay(bag: str | Path, params_file: str | Path | None = None,
+           namespace: str | None = None) -> ReplayResult:
+    """
+    Re-run the core supervisor on a bag's recorded inputs (see the module docstring); with
+    ``namespace``, the supervisor ``/<namespace>/supervisor`` of a formation's bag.
+    """
     from formation_keeper.bag.reader import BagReader
     reader = BagReader(bag)
-    params, params_source = supervisor_params(reader, params_file)
+    params, params_source = supervisor_params(reader, params_file, namespace)
     cfg = SupervisorConfig.from_params(
         {k: v for k, v in params.items() if k in _SUPERVISOR_KEYS})
-    log_topic = _topic(reader.topics, 'supervisor/inputs')
+    log_topic = _topic(reader.topics, 'supervisor/inputs', namespace)
     if log_topic is not None and reader.topics[log_topic].message_count > 0:
         ticks = _ticks_from_input_log(reader, log_topic)
         source = 'input_log'
     else:
-        ticks = _ticks_from_ranges(reader, cfg)
+        ticks = _ticks_from_ranges(reader, cfg, namespace)
         source = 'range_topics'
     sup = Supervisor(cfg)
     events = {ENABLE: 0, RESET: 0, RESHAPE: 0}

@@ -293,24 +293,35 @@ def _result(formation: Formation, sups: list[Supervisor], ticks: int, dt: float,
         metrics['final_target_distance_m'] = float(np.linalg.norm(agent0[-1] - targets[-1, k]))
         metrics['neighbor_names'] = list(f.supervisor.neighbor_names)
         per_follower[f.name] = metrics
-    worst: FloatArray = np.max(errors, axis=1)
-    total = run_metrics(tgrid, worst, sum(len(s) for s in switches),
-                        sum(m['gated_samples'] for m in per_follower.values()),
-                        all(m['ghat_stayed_in_parameter_set'] for m in per_follower.values()),
-                        threshold)
-    # The slowest: the last to converge, or of those that never did, the one furthest off.
-    times = {n: m['convergence_time_s'] for n, m in per_follower.items()}
-    never = [n for n, c in times.items() if c is None]
-    total['slowest_follower'] = (
-        max(never, key=lambda n: per_follower[n]['steady_rms_range_error_m']) if never
-        else max(times, key=lambda n: times[n]))
-    total['followers_converged'] = sum(c is not None for c in times.values())
-    total['followers'] = count
+    total = formation_metrics(tgrid, errors, per_follower, threshold)
     total['placement_order'] = [formation.followers[k].name for k in formation.order]
-    total['max_steady_rms_range_error_m'] = max(m['steady_rms_range_error_m']
-                                                for m in per_follower.values())
     yaw = np.array(yaws, dtype=float).T if any(b is not None for b in bodies) else None
     velocity = np.stack([np.array(c, dtype=float).reshape(ticks, 2) for c in cmds], axis=1)
     return FormationResult(formation, tgrid, lead, agents, targets, velocity, errors, ranges,
                            neighbors, status, switches, g_hat, monitor, yaw,
                            {'formation': total, 'followers': per_follower})
+
+
+def formation_metrics(t: FloatArray, errors: FloatArray, per_follower: dict[str, dict[str, Any]],
+                      threshold: float = DEFAULT_THRESHOLD) -> dict[str, Any]:
+    """
+    The formation's metrics: :func:`run_metrics` on the worst follower's norm at each time
+    (``errors`` (N, F), columns in ``per_follower``'s order), the switches and gated samples
+    summed, and the slowest follower: the last to converge, or of those that never did, the
+    one furthest off (steady RMS).
+    """
+    worst: FloatArray = np.max(errors, axis=1)
+    total = run_metrics(t, worst, sum(m['switches'] for m in per_follower.values()),
+                        sum(m['gated_samples'] for m in per_follower.values()),
+                        all(m['ghat_stayed_in_parameter_set'] for m in per_follower.values()),
+                        threshold)
+    times = {n: m['convergence_time_s'] for n, m in per_follower.items()}
+    never = [n for n, c in times.items() if c is None]
+    total['slowest_follower'] = (
+        max(never, key=lambda n: per_follower[n]['steady_rms_range_error_m'] or 0.0) if never
+        else max(times, key=lambda n: times[n]))
+    total['followers_converged'] = sum(c is not None for c in times.values())
+    total['followers'] = len(per_follower)
+    total['max_steady_rms_range_error_m'] = max(m['steady_rms_range_error_m'] or 0.0
+                                                for m in per_follower.values())
+    return total
