@@ -150,10 +150,12 @@ def cmd_params(args: argparse.Namespace) -> int:
         except ImportError:
             print('(rclpy not importable: the node-only parameters are not listed)',
                   file=sys.stderr)
-    elif args.node in ('recorder', 'range_adapter'):
+    elif args.node in ('recorder', 'range_adapter', 'formation_sim'):
         try:  # these tables live in their node modules, which need rclpy
             if args.node == 'recorder':
                 from formation_keeper.nodes.recorder import RECORDER_PARAMETERS as specs
+            elif args.node == 'formation_sim':
+                from formation_keeper.nodes.formation_sim import ALL_PARAMETERS as specs
             else:
                 from formation_keeper.nodes.range_adapter import (
                     RANGE_ADAPTER_PARAMETERS as specs,
@@ -191,7 +193,7 @@ def parameter_table(specs: Sequence[Any]) -> str:
 
 
 def cmd_launch(args: argparse.Namespace) -> int:
-    """Start neighbor_sim, supervisor and recorder as ROS 2 processes (see launcher.py)."""
+    """Start the simulator, the supervisor(s) and the recorder as ROS 2 processes (launcher.py)."""
     return launcher.run_from_args(args)
 
 
@@ -286,11 +288,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser('params', help='print the parameter table of a node (Markdown)')
-    p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'recorder',
+    p.add_argument('node', choices=('supervisor', 'neighbor_sim', 'formation_sim', 'recorder',
                                     'range_adapter', 'formation'))
     p.set_defaults(func=cmd_params)
 
-    p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS')
+    p = sub.add_parser('launch', help='run neighbor_sim + supervisor + recorder over DDS (a '
+                       'formation file: formation_sim + one supervisor per follower)')
     launcher.add_arguments(p)
     p.set_defaults(func=cmd_launch)
 

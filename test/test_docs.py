@@ -13,7 +13,7 @@ README = (ROOT / 'README.md').read_text()
 
 def test_parameter_tables_are_generated_from_the_code() -> None:
     """Blocks between <!-- params:NODE --> markers equal `formation-keeper params NODE`."""
-    for node in ('supervisor', 'neighbor_sim', 'recorder', 'range_adapter'):
+    for node in ('supervisor', 'neighbor_sim', 'formation_sim', 'recorder', 'range_adapter'):
         proc = subprocess.run([sys.executable, '-m', 'formation_keeper', 'params', node],
                               capture_output=True, text=True, cwd=ROOT, timeout=60, check=True)
         block = re.search(rf'<!-- params:{node} -->\n(.*?)\n<!-- /params:{node} -->', README,
