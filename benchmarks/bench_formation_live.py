@@ -300,12 +300,18 @@ def main(argv: list[str] | None = None) -> int:
                         help='instead: launch config/six_robots.yaml (straight: without its '
                         'arc) with the recorder and analyze the bag, --runs times')
     parser.add_argument('--runs', type=int, default=1, help='with --six: how many runs')
+    parser.add_argument('--keep', default=None,
+                        help='with --six: keep the files, bags and analyses in this new directory')
     parser.add_argument('--json', default=None, help='write the figures to this file')
     args = parser.parse_args(argv)
     os.environ.setdefault('AMENT_PREFIX_PATH', sys.prefix)
     if args.six is not None:
-        with tempfile.TemporaryDirectory(prefix='bench_formation_six_') as tmp:
-            found = six(args.six, args.duration, args.runs, Path(tmp))
+        if args.keep:
+            Path(args.keep).mkdir(parents=True, exist_ok=True)
+            found = six(args.six, args.duration, args.runs, Path(args.keep))
+        else:
+            with tempfile.TemporaryDirectory(prefix='bench_formation_six_') as tmp:
+                found = six(args.six, args.duration, args.runs, Path(tmp))
         if args.json:
             Path(args.json).write_text(json.dumps({'cpus': os.cpu_count(), 'six': found},
                                                   indent=2) + '\n')

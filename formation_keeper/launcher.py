@@ -1,5 +1,6 @@
 """
-Process launcher: ``neighbor_sim``, ``supervisor`` and ``recorder`` as separate processes.
+Process launcher: ``neighbor_sim``, ``supervisor`` and ``recorder`` as separate processes; for a
+formation file, ``formation_sim`` and one ``supervisor`` per follower in its namespace.
 
 What ``ros2 launch`` would do, without the launch package (not on PyPI). Each node runs as its
 own process, from the very executable ``ros2 run formation_keeper <exe>`` would start:
@@ -10,13 +11,21 @@ formation_keeper.nodes.<exe>`` from the package this module was imported from. E
 ``desired_distances`` (for ``truth/range_error``) and, when ``time_scale != 1``,
 ``publish_clock:=true`` with the scale while the others get ``use_sim_time:=true``.
 
+A formation file (its ``neighbor_sim`` section has ``follower_names``; README, "Formations of
+many robots") is validated as the headless ``simulate`` validates it, and runs as
+:func:`formation_plan`: ``formation_sim -p formation_file:=CONFIG`` (it reads the file itself),
+and for each follower ``f``, in placement order, ``supervisor --params-file CONFIG -r
+__ns:=/f``, which gives the node ``/f/supervisor`` its own section; the summary has a line per
+follower (its final ``/f/truth/range_error`` and when it stayed under 10 and 5 cm).
+At the end of a run the launcher prints each child's CPU share over the run (``/proc``).
+
 Children run on this launcher's own ``ROS_DOMAIN_ID`` (a random unused-looking one in
 :data:`DOMAIN_RANGE` unless given) with ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST``, in their
 own process group (a terminal's Ctrl-C reaches the launcher only, which then stops them in
 order), and their output lines are prefixed with ``[name]``. The launcher itself joins the
 domain with rclpy to follow ``truth/range_error`` and prints a summary at the end.
 
-Stopping: supervisor first (its final zero command is still recorded), then the simulator,
+Stopping: the supervisors first (their final zero commands are still recorded), then the simulator,
 then the recorder (which closes the bag on SIGINT); each gets SIGINT, then SIGTERM after
 :data:`SIGINT_TIMEOUT`, then SIGKILL after :data:`SIGTERM_TIMEOUT`. The exit code is 0 for a
 clean run (also after Ctrl-C), 1 if a node exited early or had to be killed, 2 for a bad

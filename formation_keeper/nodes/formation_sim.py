@@ -15,7 +15,11 @@ the headless loop does (the sample times differ: here they follow the wall clock
 Topics (relative names; ``<f>`` a follower, ``<a>`` any agent):
 
 * subscribes ``<f>/cmd_vel`` (``geometry_msgs/Twist``) and ``<f>/cmd_vel_stamped``
-  (``TwistStamped``); a command older than :data:`COMMAND_TIMEOUT` counts as zero;
+  (``TwistStamped``); a command older than :data:`COMMAND_TIMEOUT` counts as zero, as a base's
+  watchdog does, counted on the time the simulator ran: when the process itself was starved
+  (no step for more than :data:`STARVED_GAP`), the commands sent meanwhile are still in its
+  queue, and the gap does not count (on a loaded machine the followers stopped, the formation
+  moving on, while their supervisors were sending commands);
 * publishes ``<f>/range/<neighbour>`` (``sensor_msgs/Range``, sensor-data QoS) at the file's
   ``range_rate`` per link, for the neighbours in ``/<f>/supervisor``'s ``neighbor_names``;
 * ``<f>/odom`` (``nav_msgs/Odometry``, REP 105) at ``odom_rate``, only for a follower whose
@@ -80,6 +84,9 @@ NODE_NAME = 'formation_sim'
 COMMAND_TIMEOUT = 0.5
 # Rate of the truth topics (Hz of the node's own clock).
 POSE_RATE = 20.0
+# A gap between two advances of the truth longer than this (s; a step is 5 ms at sim_rate 200)
+# means the simulator did not run: the command watchdog does not count it.
+STARVED_GAP = 0.05
 # Samples due longer ago than this (s) when a step finally runs are dropped, not sent in a burst.
 MAX_CATCH_UP = 0.5
 RANGE_FRAME = 'base_link'
@@ -188,6 +195,7 @@ class FormationSimNode(Node):
         self.samples_published = 0
         self.samples_dropped = 0
         self.commands_received = 0
+        self.starved_s = 0.0
         self._odom_every = Every(1.0 / float(values['odom_rate']))
         self._pose_every = Every(1.0 / POSE_RATE)
         self._leader_pubs = [self.create_publisher(PoseStamped, f'truth/{n}', 10)
@@ -241,6 +249,14 @@ class FormationSimNode(Node):
         """Publish every range due up to ``t`` (measured at its time), move everyone to ``t``."""
         if t <= self.t:
             return
+        gap = t - self.t
+        if gap > STARVED_GAP:
+            # The simulator itself did not run (a starved process): the commands sent meanwhile
+            # wait in its queue, so the watchdog counts only the time it ran.
+            self.starved_s += gap
+            for f in self.followers:
+                if f.expiry > self.t:
+                    f.expiry += gap
         times: list[float] = []
         owners: list[int] = []
         links: list[int] = []
@@ -358,7 +374,16 @@ def _file_defaults(path: str, specs: tuple[ParameterSpec, ...]) -> tuple[Paramet
 
 def main(args: list[str] | None = None) -> int:
     """Entry point of ``ros2 run formation_keeper formation_sim``."""
-    return run_node(FormationSimNode, NODE_NAME, args)
+    return run_node(FormationSimNode, NODE_NAME, args, before_destroy=_report)
+
+
+def _report(node: FormationSimNode) -> None:
+    """The simulator's counts at the end (samples sent and dropped, time it was starved)."""
+    node.get_logger().info(
+        f'{node.samples_published} range samples published, {node.samples_dropped} dropped '
+        f'(due more than {MAX_CATCH_UP:g} s before a step ran), {node.commands_received} '
+        f'commands received; starved (no step for over {STARVED_GAP:g} s) for '
+        f'{node.starved_s:.2f} s in all')
 
 
 if __name__ == '__main__':
