@@ -15,11 +15,11 @@ the headless loop does (the sample times differ: here they follow the wall clock
 Topics (relative names; ``<f>`` a follower, ``<a>`` any agent):
 
 * subscribes ``<f>/cmd_vel`` (``geometry_msgs/Twist``) and ``<f>/cmd_vel_stamped``
-  (``TwistStamped``); a command older than :data:`COMMAND_TIMEOUT` counts as zero, as a base's
-  watchdog does, counted on the time the simulator ran: when the process itself was starved
-  (no step for more than :data:`STARVED_GAP`), the commands sent meanwhile are still in its
-  queue, and the gap does not count (on a loaded machine the followers stopped, the formation
-  moving on, while their supervisors were sending commands);
+  (``TwistStamped``); a command older than 0.5 s (``sim_clock.COMMAND_TIMEOUT``) counts as
+  zero, as a base's watchdog does, counted on the time the simulator ran: when the process
+  itself was starved (no step for more than :data:`STARVED_GAP`), the commands sent meanwhile
+  are still in its queue, and the gap does not count (on a loaded machine the followers
+  stopped, the formation moving on, while their supervisors were sending commands);
 * publishes ``<f>/range/<neighbour>`` (``sensor_msgs/Range``, sensor-data QoS) at the file's
   ``range_rate`` per link, for the neighbours in ``/<f>/supervisor``'s ``neighbor_names``;
 * ``<f>/odom`` (``nav_msgs/Odometry``, REP 105) at ``odom_rate``, only for a follower whose
@@ -28,7 +28,7 @@ Topics (relative names; ``<f>`` a follower, ``<a>`` any agent):
 * ``truth/<a>`` (``geometry_msgs/PoseStamped``: a leader's position, a follower's tag and base
   yaw), ``<f>/truth/range_error`` (``std_msgs/Float64``, the follower's norm over its own
   neighbours) and ``truth/range_error`` (the worst follower's, the formation's error) at
-  :data:`POSE_RATE`;
+  20 Hz (``sim_clock.POSE_RATE``);
 * ``/clock`` every step when ``publish_clock`` is true (as ``neighbor_sim``).
 
 The node's own parameters (``sim_rate``, ``publish_clock``, ``time_scale``, ``world_frame``,
@@ -48,7 +48,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.typing import NDArray
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Range
 from std_msgs.msg import Float64
 
@@ -67,6 +67,7 @@ from formation_keeper.core.noise import NoiseModel
 from formation_keeper.core.scenario import range_error_norm, Truth
 from formation_keeper.core.simulate import noise_model
 from formation_keeper.nodes import conversions as conv
+from formation_keeper.nodes import sim_clock as sim
 from formation_keeper.nodes.params import (
     declare_parameters,
     EXECUTOR_SPEC,
@@ -74,23 +75,14 @@ from formation_keeper.nodes.params import (
     run_node,
     unknown_overrides,
 )
-from formation_keeper.nodes.sim_clock import Every, odometry, SimClock
 
 FloatArray = NDArray[np.float64]
 Twist3 = tuple[float, float, float]
 
 NODE_NAME = 'formation_sim'
-# A velocity command older than this (s, simulated) counts as zero (a base's watchdog).
-COMMAND_TIMEOUT = 0.5
-# Rate of the truth topics (Hz of the node's own clock).
-POSE_RATE = 20.0
 # A gap between two advances of the truth longer than this (s; a step is 5 ms at sim_rate 200)
 # means the simulator did not run: the command watchdog does not count it.
 STARVED_GAP = 0.05
-# Samples due longer ago than this (s) when a step finally runs are dropped, not sent in a burst.
-MAX_CATCH_UP = 0.5
-RANGE_FRAME = 'base_link'
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 ZERO: Twist3 = (0.0, 0.0, 0.0)
 
 #: The simulator node's own keys (those of neighbor_sim that are not the headless truth), but
@@ -150,7 +142,7 @@ class _SimFollower:
         times: list[float] = []
         links: list[int] = []
         dropped = 0
-        oldest = t - MAX_CATCH_UP
+        oldest = t - sim.MAX_CATCH_UP
         for link in range(len(self.links)):
             while True:
                 ts = float(self.phases[link] + self.next_index[link] * self.period)
@@ -185,7 +177,7 @@ class FormationSimNode(Node):
         for name in unknown_overrides(self, specs):
             self.get_logger().warning(f'ignoring unknown parameter {name!r}')
         self.add_on_set_parameters_callback(refuse_read_only(specs))
-        self.clock = SimClock(self, values)
+        self.clock = sim.SimClock(self, values)
         formation = self.formation
         self.leaders = Truth(formation.leaders)
         seed = formation.leaders.seed
@@ -196,17 +188,17 @@ class FormationSimNode(Node):
         self.samples_dropped = 0
         self.commands_received = 0
         self.starved_s = 0.0
-        self._odom_every = Every(1.0 / float(values['odom_rate']))
-        self._pose_every = Every(1.0 / POSE_RATE)
+        self._odom_every = sim.Every(1.0 / float(values['odom_rate']))
+        self._pose_every = sim.Every(1.0 / sim.POSE_RATE)
         self._leader_pubs = [self.create_publisher(PoseStamped, f'truth/{n}', 10)
                              for n in formation.leader_names]
         self._error_pub = self.create_publisher(Float64, 'truth/range_error', 10)
         for k, f in enumerate(self.followers):
             self.create_subscription(Twist, f'{f.name}/cmd_vel',
-                                     lambda msg, k=k: self._on_command(k, msg), COMMAND_QOS)
+                                     lambda msg, k=k: self._on_command(k, msg), sim.COMMAND_QOS)
             self.create_subscription(TwistStamped, f'{f.name}/cmd_vel_stamped',
                                      lambda msg, k=k: self._on_command(k, msg.twist),
-                                     COMMAND_QOS)
+                                     sim.COMMAND_QOS)
         self.create_timer(1.0 / float(values['sim_rate']), self._on_step)
         links = sum(len(f.links) for f in self.followers)
         self.get_logger().info(
@@ -229,7 +221,7 @@ class FormationSimNode(Node):
             return
         self._advance_to(t)
         self.followers[k].command = velocity
-        self.followers[k].expiry = t + COMMAND_TIMEOUT
+        self.followers[k].expiry = t + sim.COMMAND_TIMEOUT
 
     def _on_step(self) -> None:
         step = self.clock.step(self.t)
@@ -301,8 +293,9 @@ class FormationSimNode(Node):
             if math.isnan(y):
                 continue   # a dropout: nothing is sent
             f = self.followers[k]
+            clock = self.clock
             f.range_pubs[link].publish(conv.range_message(
-                y, self.clock.epoch + ts, RANGE_FRAME, self.clock.range_min, self.clock.range_max,
+                y, clock.epoch + ts, sim.RANGE_FRAME, clock.range_min, clock.range_max,
                 f.variance))
             self.samples_published += 1
 
@@ -340,7 +333,7 @@ class FormationSimNode(Node):
         for f in self.followers:
             if f.odom_pub is None:
                 continue
-            f.odom_pub.publish(odometry(f.body, f.base0, f.odom_rng, self.clock.epoch + t))
+            f.odom_pub.publish(sim.odometry(f.body, f.base0, f.odom_rng, self.clock.epoch + t))
 
 
 def _file_defaults(path: str, specs: tuple[ParameterSpec, ...]) -> tuple[ParameterSpec, ...]:
@@ -381,7 +374,7 @@ def _report(node: FormationSimNode) -> None:
     """The simulator's counts at the end (samples sent and dropped, time it was starved)."""
     node.get_logger().info(
         f'{node.samples_published} range samples published, {node.samples_dropped} dropped '
-        f'(due more than {MAX_CATCH_UP:g} s before a step ran), {node.commands_received} '
+        f'(due more than {sim.MAX_CATCH_UP:g} s before a step ran), {node.commands_received} '
         f'commands received; starved (no step for over {STARVED_GAP:g} s) for '
         f'{node.starved_s:.2f} s in all')
 

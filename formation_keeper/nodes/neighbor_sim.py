@@ -49,7 +49,7 @@ from nav_msgs.msg import Odometry
 import numpy as np
 from numpy.typing import NDArray
 from rclpy.node import Node
-from rclpy.qos import qos_profile_sensor_data, QoSProfile, ReliabilityPolicy
+from rclpy.qos import qos_profile_sensor_data
 from sensor_msgs.msg import Range
 from std_msgs.msg import Float64
 from visualization_msgs.msg import MarkerArray
@@ -68,21 +68,21 @@ from formation_keeper.nodes.params import (
     run_node,
     spec_values,
 )
-from formation_keeper.nodes.sim_clock import Every, odometry, SimClock
+from formation_keeper.nodes.sim_clock import (
+    COMMAND_QOS,
+    COMMAND_TIMEOUT,
+    Every,
+    MAX_CATCH_UP,
+    odometry,
+    POSE_RATE,
+    RANGE_FRAME,
+    SimClock,
+)
 
 FloatArray = NDArray[np.float64]
 
 NODE_NAME = 'neighbor_sim'
-# A velocity command older than this (s, simulated) counts as zero (a base's watchdog).
-COMMAND_TIMEOUT = 0.5
-# Rates of the truth topics (Hz of the node's own clock).
-POSE_RATE = 20.0
 MARKER_RATE = 5.0
-# Samples due longer ago than this (s) when a step finally runs are dropped, not sent in a burst.
-MAX_CATCH_UP = 0.5
-# frame_id of the Range messages: the UWB antenna on agent 0.
-RANGE_FRAME = 'base_link'
-COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 ALL_PARAMETERS = NEIGHBOR_SIM_NODE_PARAMETERS
 

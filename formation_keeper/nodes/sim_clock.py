@@ -16,11 +16,22 @@ from typing import Any, Mapping
 import numpy as np
 from rclpy.clock import Clock, ClockType
 from rclpy.node import Node
+from rclpy.qos import QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock as ClockMsg
 
 from formation_keeper.core.body import Body
 from formation_keeper.core.errors import ConfigError
 from formation_keeper.nodes import conversions as conv
+
+# A velocity command older than this (s, simulated) counts as zero (a base's watchdog).
+COMMAND_TIMEOUT = 0.5
+# Rate of the truth poses (Hz of the node's own clock).
+POSE_RATE = 20.0
+# Samples due longer ago than this (s) when a step finally runs are dropped, not sent in a burst.
+MAX_CATCH_UP = 0.5
+# frame_id of the Range messages: the UWB antenna on the robot.
+RANGE_FRAME = 'base_link'
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class SimClock:
