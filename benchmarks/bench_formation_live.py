@@ -7,6 +7,9 @@ Usage::
         [--record] [--json out.json]
     python benchmarks/bench_formation_live.py --six straight|arc --duration 90 [--runs 3]
 
+``--param NAME:=VALUE`` passes a parameter to every supervisor (``tick_on_range:=false``: the
+control timer alone, 50 ticks/s).
+
 ``--six`` runs ``formation-keeper launch`` of ``config/six_robots.yaml`` (``straight``: with
 its ``path_segments`` emptied) with the recorder, then ``analyze`` of the bag: each follower's
 time to stay under 10 cm and 5 cm, steady RMS, whether the replay reproduced its commands, and
@@ -103,7 +106,7 @@ def _load() -> float:
 
 
 def measure(count: int, duration: float, warm_up: float, record: bool,
-            workdir: Path) -> dict[str, Any]:
+            workdir: Path, params: list[str] | None = None) -> dict[str, Any]:
     """Run one formation of ``count`` followers and return its figures."""
     import rclpy
     from rclpy.context import Context
@@ -153,9 +156,10 @@ def measure(count: int, duration: float, warm_up: float, record: bool,
             'formation_sim', node_command('formation_sim')
             + ['--ros-args', '-p', f'formation_file:={config}'], env, out=log)
         for name in names:
+            extra = [a for p in params or [] for a in ('-p', p)]
             children[name] = LaunchedProcess.start(
-                name, node_command('supervisor') + base + ['-r', f'__ns:=/{name}'], env,
-                out=log)
+                name, node_command('supervisor') + base + ['-r', f'__ns:=/{name}'] + extra,
+                env, out=log)
         end = time.monotonic() + STARTUP_TIMEOUT + 5.0 * count
         while time.monotonic() < end and not all(ticks.values()):
             executor.spin_once(timeout_sec=0.05)
@@ -211,7 +215,7 @@ def measure(count: int, duration: float, warm_up: float, record: bool,
         }
     sup = [per[n]['cpu_percent'] for n in names]
     return {
-        'followers': count, 'window_s': wall, 'domain': domain,
+        'followers': count, 'window_s': wall, 'domain': domain, 'params': params or [],
         'load_1min_before': load_before, 'load_1min_after': _load(),
         'supervisor_cpu_percent_mean': float(np.mean(sup)),
         'supervisor_cpu_percent_max': float(np.max(sup)),
@@ -219,6 +223,7 @@ def measure(count: int, duration: float, warm_up: float, record: bool,
         'formation_sim_cpu_percent': cpu['formation_sim'],
         'recorder_cpu_percent': cpu.get('recorder'),
         'late_ticks_total': sum(p['late_ticks'] for p in per.values()),
+        'ticks_total': sum(p['ticks'] for p in per.values()),
         'max_interval_ms': max(p['max_interval_ms'] or 0.0 for p in per.values()),
         'missing_records_total': sum(p['missing_records'] for p in per.values()),
         'per_follower': per,
@@ -233,7 +238,7 @@ def _print(result: dict[str, Any]) -> None:
           f'{result["supervisors_cpu_percent_total"]:.0f} %), formation_sim '
           f'{result["formation_sim_cpu_percent"]:.1f} %'
           + (f', recorder {rec:.1f} %' if rec is not None else '')
-          + f'; late ticks {result["late_ticks_total"]}, max interval '
+          + f'; ticks {result["ticks_total"]}, late {result["late_ticks_total"]}, max interval '
           f'{result["max_interval_ms"]:.1f} ms, missing records '
           f'{result["missing_records_total"]}; load {result["load_1min_before"]:.2f} -> '
           f'{result["load_1min_after"]:.2f}', flush=True)
@@ -300,6 +305,8 @@ def main(argv: list[str] | None = None) -> int:
                         help='instead: launch config/six_robots.yaml (straight: without its '
                         'arc) with the recorder and analyze the bag, --runs times')
     parser.add_argument('--runs', type=int, default=1, help='with --six: how many runs')
+    parser.add_argument('--param', action='append', default=[], metavar='NAME:=VALUE',
+                        help='a parameter for every supervisor (e.g. tick_on_range:=false)')
     parser.add_argument('--keep', default=None,
                         help='with --six: keep the files, bags and analyses in this new directory')
     parser.add_argument('--json', default=None, help='write the figures to this file')
@@ -319,11 +326,13 @@ def main(argv: list[str] | None = None) -> int:
     results = []
     with tempfile.TemporaryDirectory(prefix='bench_formation_live_') as tmp:
         for count in args.followers:
-            result = measure(count, args.duration, args.warm_up, args.record, Path(tmp))
+            result = measure(count, args.duration, args.warm_up, args.record, Path(tmp),
+                             args.param)
             _print(result)
             results.append(result)
             time.sleep(2.0)
     out = {'cpus': os.cpu_count(), 'record': args.record, 'duration_s': args.duration,
+           'params': args.param,
            'control_rate_hz': CONTROL_RATE, 'late_factor': LATE, 'results': results}
     if args.json:
         Path(args.json).write_text(json.dumps(out, indent=2) + '\n')
