@@ -268,6 +268,7 @@ def six(path: str, duration: float, runs: int, workdir: Path) -> list[dict[str, 
         code = run_launch(config, duration, bag, True, out=out)
         load_after = _load()
         text = out.getvalue()
+        (workdir / f'launch_{path}_{run}.log').write_text(text)
         if code != 0:
             raise RuntimeError(f'launch failed ({code}): {text[-3000:]}')
         cpu = CPU_LINE.search(text)
