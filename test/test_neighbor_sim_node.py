@@ -196,11 +196,18 @@ def test_integrates_cmd_vel_in_agent0_frame(sim: Observer) -> None:
             else:
                 sim.cmd.publish(twist)
             sim.spin_for(0.05)
-        sim.spin_for(0.5 + 0.3)                 # the watchdog stops the agent
-        after = _xy(sim.agent0())
-        sim.spin_for(0.3)
-        assert _xy(sim.agent0()) == pytest.approx(after, abs=1e-9)   # at rest again
-        return after - before
+        # The watchdog stops the agent 0.5 s after the last command the simulator took in: on
+        # a loaded machine it may take the last ones late. Wait (up to 10 s) for two poses
+        # 0.3 s apart at the same place, the agent at rest again.
+        sim.spin_for(0.5 + 0.3)
+        rest: list[np.ndarray] = []
+
+        def at_rest() -> bool:
+            rest.append(_xy(sim.agent0()))
+            sim.spin_for(0.3)
+            return bool(np.allclose(_xy(sim.agent0()), rest[-1], rtol=0.0, atol=1e-9))
+        assert sim.spin_until(at_rest, 10.0), f'agent 0 still moving: {rest[-3:]}'
+        return rest[-1] - before
 
     for velocity, stamped in (((1.0, 0.0), False), ((0.0, 0.5), True)):
         moved = drive(velocity, stamped, 1.0)

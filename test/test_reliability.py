@@ -839,8 +839,10 @@ def test_load_ten_stacks(procs: Processes, tmp_path: Path) -> None:
 
 
 # ------------------------------------------------------------------------------ two hosts
-NS_SIM, NS_SUP = 'fkrel_sim', 'fkrel_sup'
-VETH_SIM, VETH_SUP = 'fkrel0', 'fkrel1'
+# Names of this test process's own (two test runs at once must not delete each other's).
+_TAG = str(os.getpid())
+NS_SIM, NS_SUP = f'fkrel_sim_{_TAG}', f'fkrel_sup_{_TAG}'
+VETH_SIM, VETH_SUP = f'fk0_{_TAG}'[:15], f'fk1_{_TAG}'[:15]     # at most 15 characters
 ADDR_SIM, ADDR_SUP = '10.200.0.1', '10.200.0.2'
 PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
 <profiles xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
@@ -868,7 +870,7 @@ def _netns_available() -> str | None:
         return 'network namespaces need root'
     if shutil.which('ip') is None:
         return 'iproute2 (ip) is not installed'
-    probe = 'fkrel_probe'
+    probe = f'fkrel_probe_{_TAG}'
     try:
         made = _ip('netns', 'add', probe, check=False)
         if made.returncode != 0:
