@@ -1,12 +1,13 @@
 """
-A recorded launcher run through the bag tools: replay reproduces it, analyze measures it, and
-bad inputs get one clear line and a non-zero exit.
+A recorded launcher run through the bag tools: the run converges and closes its bag, replay
+reproduces it, analyze measures it, and bad inputs get one clear line and a non-zero exit.
 """
 
 from __future__ import annotations
 
 import json
 from pathlib import Path
+import re
 import subprocess
 import sys
 
@@ -46,7 +47,30 @@ def recorded_bag(tmp_path_factory: pytest.TempPathFactory) -> Path:
                 '--domain-id', str(DOMAIN_ID), timeout=150)
     assert proc.returncode == 0, (proc.stdout + proc.stderr)[-3000:]
     assert (bag / 'metadata.yaml').exists()
+    (bag.parent / 'launch.log').write_text(proc.stdout + proc.stderr)
     return bag
+
+
+# The launcher's last line on the truth, and the topics every bag of the stack must hold.
+FINAL = re.compile(r'\[launcher\] final range error ([0-9.eE+-]+) m')
+BAG_TOPICS = ('/cmd_vel', '/truth/range_error', '/range/n1', '/diagnostics')
+
+
+def test_the_launch_converged_stopped_cleanly_and_closed_its_bag(recorded_bag: Path) -> None:
+    """
+    The default scenario live, 1x (the fixture's run): the truth range error ends below
+    0.1 m, every node stopped with exit code 0, and the bag was closed with the stack's topics.
+    """
+    output = (recorded_bag.parent / 'launch.log').read_text()
+    match = FINAL.search(output)
+    assert match, output[-3000:]
+    assert float(match.group(1)) < 0.1, output[-3000:]
+    for name in ('supervisor', 'neighbor_sim', 'recorder'):
+        assert f'[launcher] {name} stopped (exit code 0)' in output, output[-3000:]
+    assert 'FAILED' not in output and 'Traceback' not in output, output[-3000:]
+    text = (recorded_bag / 'metadata.yaml').read_text()
+    for topic in BAG_TOPICS:
+        assert topic in text, topic
 
 
 def test_replay_with_recorded_parameters_reproduces_the_commands(recorded_bag: Path,

@@ -2,8 +2,10 @@
 System tests: the launcher's processes (simulator, supervisor, recorder) on the default scenario.
 
 The launcher runs as a subprocess (``python -m formation_keeper.launcher``) in a domain of these
-tests' own (``FK_TEST_DOMAIN_ID_SYSTEM``, else the first unused of 33, 36, 39, 42) with
-localhost discovery; it prints the truth-based range error, which is what these tests read.
+tests' own (``FK_TEST_DOMAIN_ID_SYSTEM``, else a free one: ``ros_util.pick_test_domain``) with
+localhost discovery; it prints the truth-based range error, which is what these tests read. The
+default scenario's plain live run (it converges, stops cleanly, closes its bag) is tested on the
+run that test_bag_tools records, not on one of its own.
 """
 
 from __future__ import annotations
@@ -23,8 +25,7 @@ from ros_util import node_environment, pick_test_domain  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 CONFIG = REPO / 'config' / 'default.yaml'
-# The module's own domain: $DOMAIN_ENV, else the first of these that no participant on this
-# machine uses (another run of the suite may be going on).
+# The module's own domain: $DOMAIN_ENV, else a free one (another run of the suite may be on).
 DOMAIN_ENV = 'FK_TEST_DOMAIN_ID_SYSTEM'
 DOMAIN_ID = pick_test_domain(DOMAIN_ENV)
 HAVE_RECORDER = (REPO / 'formation_keeper' / 'nodes' / 'recorder.py').exists()
@@ -84,16 +85,6 @@ def _launch_and_converge(duration: float, bag: Path | None, timeout: float,
     assert match, output[-3000:]
     assert float(match.group(1)) < CONVERGED, output[-3000:]
     _stopped_cleanly(output, bag)
-
-
-def test_launch_converges_and_records(tmp_path: Path) -> None:
-    """Default scenario, 1x: the truth range error ends below 0.1 m; the bag is closed."""
-    bag = _bag(tmp_path)
-    _launch_and_converge(30.0, bag, 90.0)
-    _check_bag(bag)
-    if bag is None:
-        pytest.skip('converged, but recording not checked: formation_keeper/nodes/recorder.py '
-                    'does not exist yet (ran with --no-record)')
 
 
 def test_unicycle_stack_converges_with_planar_commands_and_odometry(tmp_path: Path) -> None:
