@@ -159,6 +159,33 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'variance it shows) and manoeuvre_radius.', 0.0, 100.0),
     _spec('manoeuvre_radius', DOUBLE, 0.07, 'm',
           'Smallest fast offset estimate that counts as a manoeuvre.', 0.0, 100.0),
+    _spec('accel_estimator_margin', DOUBLE, 0.0, '1/s',
+          'lambda of the acceleration member (beyond the paper): an estimator and controller '
+          "whose model adds the formation velocity's rate (a second-order internal model, "
+          'docs/algorithm.md Sec. 10.2), run beside E and put in charge on station while its '
+          'acceleration estimate stands out of its noise. 0 = off.', 0.0, 100.0),
+    _spec('accel_fast_margin', DOUBLE, 2.5, '1/s',
+          "lambda of the acceleration member's fastest design, used when it takes charge and "
+          'after a manoeuvre; at least accel_estimator_margin.', 0.0, 100.0),
+    _spec('accel_ladder_steps', INTEGER, 2, '',
+          "Designs between the acceleration member's fastest and slowest (geometric in "
+          'lambda).', 0, 20),
+    _spec('accel_rung_time', DOUBLE, 0.6, 's',
+          'The acceleration member goes one design slower once the offset estimate has stayed '
+          'inside half of track_drift_radius this long, times accel_fast_margin / its lambda.',
+          0.0, 1000.0),
+    _spec('accel_filter_time', DOUBLE, 1.0, 's',
+          "Time constant of the low-pass filter on the acceleration member's estimate.",
+          1e-3, 1000.0),
+    _spec('accel_sigmas', DOUBLE, 4.0, '',
+          'The acceleration member takes charge when its filtered acceleration estimate exceeds '
+          'this many times its predicted noise (and accel_floor).', 0.0, 100.0),
+    _spec('accel_floor', DOUBLE, 0.002, 'm/s^2',
+          'Smallest filtered acceleration estimate that puts the acceleration member in '
+          'charge.', 0.0, 100.0),
+    _spec('accel_calm_time', DOUBLE, 5.0, 's',
+          'The acceleration member hands back to the constant-velocity model once its '
+          'estimate has stayed below half its limit this long.', 0.0, 1000.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
           'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
     _spec('computation_time', DOUBLE, 0.1, 's',
@@ -514,6 +541,14 @@ class SupervisorConfig:
     manoeuvre_filter_time: float = 0.2
     manoeuvre_sigmas: float = 4.0
     manoeuvre_radius: float = 0.07
+    accel_estimator_margin: float = 0.0
+    accel_fast_margin: float = 2.5
+    accel_ladder_steps: int = 2
+    accel_rung_time: float = 0.6
+    accel_filter_time: float = 1.0
+    accel_sigmas: float = 4.0
+    accel_floor: float = 0.002
+    accel_calm_time: float = 5.0
     dwell_time: float = 1.0
     computation_time: float = 0.1
     switch_hysteresis: float = 0.0

@@ -54,6 +54,12 @@ class GainSchedule(Protocol):
     def reset(self, clear_counters: bool = False) -> None:
         """Back to the initial gains; the change count survives unless asked."""
 
+    def restart_ladder(self) -> bool:
+        """
+        Back to the top of the way down to the slow gains (the acceleration member hands back,
+        docs/algorithm.md Sec. 10.2); return whether the gains changed.
+        """
+
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
                noise: Callable[[float], float]) -> bool:
         """
@@ -99,6 +105,10 @@ class FixedGains:
 
     def reset(self, clear_counters: bool = False) -> None:
         """Nothing to reset."""
+
+    def restart_ladder(self) -> bool:
+        """Nothing to restart."""
+        return False
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
                noise: Callable[[float], float]) -> bool:
@@ -239,6 +249,14 @@ class StationSchedule:
         self._since = math.nan
         self._changes += 1
         return True
+
+    def restart_ladder(self) -> bool:
+        """
+        To the tracking gains (the paper's without them), where the way down to the fine gains
+        starts; the filters are kept. Return whether the gains changed.
+        """
+        top = 0 if self.track is not None else -1
+        return self._switch(top) if self._rung > top else False
 
     def _held(self, t: float, inside: bool, duration: float) -> bool:
         """Whether ``inside`` has held for ``duration`` (the timer restarts when it fails)."""

@@ -35,6 +35,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from formation_keeper.core.accel import AccelerationMember, AccelerationSelector, accel_margins
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.controller import CertaintyEquivalenceController
 from formation_keeper.core.design import carry_estimate, dwell_time_bound_of, parameter_set_for
@@ -121,6 +122,16 @@ class Supervisor:
         self.limiter = CommandLimiter(config.max_speed, config.saturation_guard_time,
                                       config.saturation_guard_factor, config.max_acceleration)
         self.drive = Drive(config)
+        # The acceleration member beside E (Sec. 10.2), None when off.
+        self.accel: AccelerationMember | None = None
+        self.accel_selector = AccelerationSelector(
+            config.accel_sigmas, config.accel_floor, config.accel_calm_time,
+            config.accel_rung_time, config.track_drift_radius, config.manoeuvre_sigmas,
+            config.manoeuvre_radius, config.track_exit_radius, config.fine_filter_time,
+            config.manoeuvre_filter_time, config.track_enter_radius, config.track_hold_time)
+        if config.accel_estimator_margin > 0.0:
+            self.accel = AccelerationMember(self.n_e, accel_margins(config),
+                                            config.accel_filter_time)
         self.time_resets = 0
         # Run-time control (Sec. 9.10): requests, not states, so reset() keeps them.
         self.enabled = True
@@ -145,6 +156,11 @@ class Supervisor:
         self.monitor.w = np.zeros((m + 2, m + 2))
         self.logic.reset()
         self.schedule.reset(clear_counters)
+        if self.accel is not None:
+            self.accel.reset()
+        self.accel_selector.reset()
+        if clear_counters:
+            self.accel_selector.takeovers = 0
         self.monitor.lambda0 = self.schedule.gains.rate
         self.limiter.reset(clear_counters)
         self.drive.reset()
@@ -312,6 +328,8 @@ class Supervisor:
             e_before = self._e
             self._e = self.intake.error()
             self.estimator.shift_readout(self._z1, self._e - e_before)
+            if self.accel is not None:
+                self.accel.shift_readout(self._e - e_before)
         self.reshapes += 1
 
     # ------------------------------------------------------------------------------ step
@@ -334,7 +352,15 @@ class Supervisor:
         phis[m:] = y[m:, STEP_PHI_Z2]
         u_new = y[m:, ROW_U0]
         z2_new = y[m:, ROW_Z2]
+        accel = self.accel
+        in_charge = accel is not None and self.accel_selector.active
+        if in_charge:
+            # The acceleration member commands (Sec. 10.2): its rate, held over the step.
+            u_new = u0 + h * accel.rate(self.logic.g_pinv)
         applied, saturated = self.limiter.limit(u0, u_new, h)
+        if in_charge and applied is None:
+            applied = u_new     # E's Z_2 is redone with this rate below
+        driven: FloatArray | None = None
         drive = self.drive
         if drive.ideal:
             moved = applied
@@ -347,6 +373,7 @@ class Supervisor:
             # (docs/algorithm.md Secs. 9.5 and 11). One product gives z_2(h) and its phi at
             # h/2 and h.
             ubar = (moved - (u0 if drive.ideal else self._moved)) / h
+            driven = ubar
             ys = np.column_stack([z2, ubar]) @ tr.sat_step
             phis[m:, 1:] = ys[:, SAT_STEP_PHI]
             z2_new = ys[:, SAT_STEP_Z2]
@@ -358,6 +385,15 @@ class Supervisor:
         self._z2 = z2_new
         self._u0 = u_new
         self.monitor.accumulate(phis, h)
+        if accel is not None:
+            # The member's Z_2 is driven by the rate E's Z_2 was driven by (Secs. 9.5, 10.2).
+            accel.step(h, self._e, (u_new - u0) / h if driven is None else driven,
+                       self.logic.g_pinv)
+            if in_charge:
+                # E follows the member: its states are the member's first two columns, so that
+                # M and a hand-back see the member's (unbiased) estimate.
+                self._z1 = accel.z1[:, :2].copy()
+                self._z2 = accel.z2[:, :2].copy()
         return saturated
 
     def update(self, t: float, ranges: FloatArray | None = None) -> Command:
@@ -416,6 +452,8 @@ class Supervisor:
             ex, ey = (self.logic.g_pinv @ self._e).tolist()
             if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise):
                 self.monitor.lambda0 = schedule.gains.rate
+        if h > 0.0 and self.accel is not None:
+            self._select_accel(t, h)
         self._t_prev = t
         self._saturated = saturated
         self._status = Status.OK
@@ -423,6 +461,22 @@ class Supervisor:
                        switched=bool(event is not None and event.switched),
                        saturated=saturated,
                        twist=None if self.drive.ideal else self._twist)
+
+    def _select_accel(self, t: float, h: float) -> None:
+        """Whether the acceleration member commands the next step, and how (Sec. 10.2)."""
+        accel = self.accel
+        assert accel is not None
+        density = 2.0 * self._offset_noise(1.0)
+        selector = self.accel_selector
+        was = selector.active
+        selector.update(
+            t, h, self.logic.g_pinv @ self._e, accel, accel.accel_variance(density),
+            self._offset_noise(self.config.manoeuvre_filter_time),
+            self.schedule.mode not in ('coarse', 'track'), self._saturated)
+        if was and not selector.active and self.schedule.restart_ladder():
+            # E takes over with the member's velocity estimate, as noisy as the member's
+            # slowest design: it walks down to the fine gains again (Sec. 10).
+            self.monitor.lambda0 = self.schedule.gains.rate
 
     def _zero(self, t: float, status: Status) -> Command:
         """A zero command (the base is told to stop, and stops turning)."""
@@ -448,6 +502,8 @@ class Supervisor:
         # m^2 from afar) does not dominate the monitor, which would otherwise favour a wrong
         # candidate that fits it (docs/algorithm.md Sec. 9.7).
         self.schedule.gains.estimator.match_readout(self._z1, self._e)
+        if self.accel is not None:
+            self.accel.match_readout(self._e)
         # This tick only starts the estimator and still commands zero: it is the last waiting
         # one, for the command and the state alike; control runs from the next tick.
         self._status = Status.WAITING
@@ -464,6 +520,8 @@ class Supervisor:
         e_before = self._e
         self._e = self.intake.error()
         self.schedule.gains.estimator.shift_readout(self._z1, self._e - e_before)
+        if self.accel is not None:
+            self.accel.shift_readout(self._e - e_before)
 
     def _offset_noise(self, tau: float) -> float:
         """
