@@ -164,16 +164,6 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           "whose model adds the formation velocity's rate (a second-order internal model, "
           'docs/algorithm.md Sec. 10.2), run beside E and put in charge on station while its '
           'acceleration estimate stands out of its noise. 0 = off.', 0.0, 100.0),
-    _spec('accel_fast_margin', DOUBLE, 2.5, '1/s',
-          "lambda of the acceleration member's fastest design, used when it takes charge and "
-          'after a manoeuvre; at least accel_estimator_margin.', 0.0, 100.0),
-    _spec('accel_ladder_steps', INTEGER, 2, '',
-          "Designs between the acceleration member's fastest and slowest (geometric in "
-          'lambda).', 0, 20),
-    _spec('accel_rung_time', DOUBLE, 0.6, 's',
-          'The acceleration member goes one design slower once the offset estimate has stayed '
-          'inside half of track_drift_radius this long, times accel_fast_margin / its lambda.',
-          0.0, 1000.0),
     _spec('accel_filter_time', DOUBLE, 1.0, 's',
           "Time constant of the low-pass filter on the acceleration member's estimate.",
           1e-3, 1000.0),
@@ -183,6 +173,9 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
     _spec('accel_floor', DOUBLE, 0.002, 'm/s^2',
           'Smallest filtered acceleration estimate that puts the acceleration member in '
           'charge.', 0.0, 100.0),
+    _spec('accel_hold_time', DOUBLE, 3.0, 's',
+          'How long the acceleration estimate must stay above its limit and steady (near its '
+          'long mean) before the acceleration member takes charge.', 0.0, 1000.0),
     _spec('accel_calm_time', DOUBLE, 5.0, 's',
           'The acceleration member hands back to the constant-velocity model once its '
           'estimate has stayed below half its limit this long.', 0.0, 1000.0),
@@ -542,12 +535,10 @@ class SupervisorConfig:
     manoeuvre_sigmas: float = 4.0
     manoeuvre_radius: float = 0.07
     accel_estimator_margin: float = 0.0
-    accel_fast_margin: float = 2.5
-    accel_ladder_steps: int = 2
-    accel_rung_time: float = 0.6
     accel_filter_time: float = 1.0
     accel_sigmas: float = 4.0
     accel_floor: float = 0.002
+    accel_hold_time: float = 3.0
     accel_calm_time: float = 5.0
     dwell_time: float = 1.0
     computation_time: float = 0.1

@@ -54,10 +54,11 @@ class GainSchedule(Protocol):
     def reset(self, clear_counters: bool = False) -> None:
         """Back to the initial gains; the change count survives unless asked."""
 
-    def restart_ladder(self) -> bool:
+    def restart_ladder(self, margin: float) -> bool:
         """
-        Back to the top of the way down to the slow gains (the acceleration member hands back,
-        docs/algorithm.md Sec. 10.2); return whether the gains changed.
+        Back up the way down to the slow gains, to the slowest design at least as fast as
+        ``margin`` (a lambda; the acceleration member hands back, docs/algorithm.md Sec. 10.2);
+        return whether the gains changed.
         """
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
@@ -106,7 +107,7 @@ class FixedGains:
     def reset(self, clear_counters: bool = False) -> None:
         """Nothing to reset."""
 
-    def restart_ladder(self) -> bool:
+    def restart_ladder(self, margin: float) -> bool:
         """Nothing to restart."""
         return False
 
@@ -250,12 +251,13 @@ class StationSchedule:
         self._changes += 1
         return True
 
-    def restart_ladder(self) -> bool:
+    def restart_ladder(self, margin: float) -> bool:
         """
-        To the tracking gains (the paper's without them), where the way down to the fine gains
-        starts; the filters are kept. Return whether the gains changed.
+        Up to the slowest station rung with a lambda of at least ``margin`` (the paper's gains
+        if there is none), from where the way down to the fine gains starts again; the filters
+        are kept. Return whether the gains changed.
         """
-        top = 0 if self.track is not None else -1
+        top = max((i for i, g in enumerate(self._rungs) if g.margin >= margin), default=-1)
         return self._switch(top) if self._rung > top else False
 
     def _held(self, t: float, inside: bool, duration: float) -> bool:

@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
-from formation_keeper.core.accel import AccelerationMember, AccelerationSelector, accel_margins
+from formation_keeper.core.accel import AccelerationMember, AccelerationSelector
 from formation_keeper.core.config import SupervisorConfig
 from formation_keeper.core.controller import CertaintyEquivalenceController
 from formation_keeper.core.design import carry_estimate, dwell_time_bound_of, parameter_set_for
@@ -124,13 +124,11 @@ class Supervisor:
         self.drive = Drive(config)
         # The acceleration member beside E (Sec. 10.2), None when off.
         self.accel: AccelerationMember | None = None
-        self.accel_selector = AccelerationSelector(
-            config.accel_sigmas, config.accel_floor, config.accel_calm_time,
-            config.accel_rung_time, config.track_drift_radius, config.manoeuvre_sigmas,
-            config.manoeuvre_radius, config.track_exit_radius, config.fine_filter_time,
-            config.manoeuvre_filter_time, config.track_enter_radius, config.track_hold_time)
+        self.accel_selector = AccelerationSelector(config.accel_sigmas, config.accel_floor,
+                                                   config.accel_hold_time,
+                                                   config.accel_calm_time)
         if config.accel_estimator_margin > 0.0:
-            self.accel = AccelerationMember(self.n_e, accel_margins(config),
+            self.accel = AccelerationMember(self.n_e, config.accel_estimator_margin,
                                             config.accel_filter_time)
         self.time_resets = 0
         # Run-time control (Sec. 9.10): requests, not states, so reset() keeps them.
@@ -469,13 +467,12 @@ class Supervisor:
         density = 2.0 * self._offset_noise(1.0)
         selector = self.accel_selector
         was = selector.active
-        selector.update(
-            t, h, self.logic.g_pinv @ self._e, accel, accel.accel_variance(density),
-            self._offset_noise(self.config.manoeuvre_filter_time),
-            self.schedule.mode not in ('coarse', 'track'), self._saturated)
-        if was and not selector.active and self.schedule.restart_ladder():
+        selector.update(t, h, accel, accel.accel_variance(density),
+                        self.schedule.mode not in ('coarse', 'track'))
+        if was and not selector.active and \
+                self.schedule.restart_ladder(accel.margin):
             # E takes over with the member's velocity estimate, as noisy as the member's
-            # slowest design: it walks down to the fine gains again (Sec. 10).
+            # design: from the schedule's rung of that speed down to the fine gains (Sec. 10).
             self.monitor.lambda0 = self.schedule.gains.rate
 
     def _zero(self, t: float, status: Status) -> Command:

@@ -1,0 +1,121 @@
+"""The acceleration member (docs/algorithm.md Sec. 10.2): its model, noise and selection."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from formation_keeper.core.accel import (
+    A3,
+    AccelerationMember,
+    AccelerationSelector,
+    B3,
+    C3,
+    triple_pole_gains,
+)
+
+H = 0.02
+
+
+def test_gains_place_a_triple_pole_and_cancel_the_acceleration() -> None:
+    f, k = triple_pole_gains(1.2)
+    assert np.linalg.eigvals(A3 - np.outer(B3, f)) == pytest.approx([-1.2] * 3, abs=1e-4)
+    # With R = 0 the law u = G^-1 Q k gives q_2' = q_3 + Q k: the q_3 terms cancel and q_1
+    # has the double pole of the paper's controller.
+    closed = A3 + np.outer(k, C3)
+    assert closed[2, 1] == pytest.approx(0.0)
+    assert np.sort(np.linalg.eigvals(closed[:2, :2]).real) == pytest.approx([-1.2, -1.2],
+                                                                             abs=1e-4)
+
+
+def _truth_step(q: np.ndarray, g: np.ndarray, u: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Exact step of Q = [q_1 q_2 q_3] for a formation accelerating at ``a`` (u held)."""
+    q1, q2 = q[:, 0], q[:, 1]
+    gu, ga = g @ u, g @ a
+    q1 = q1 + H * q2 + 0.5 * H * H * (gu - ga)
+    q2 = q2 + H * (gu - ga)
+    return np.column_stack([q1, q2, -ga])
+
+
+def test_estimator_error_decays_and_the_acceleration_is_found() -> None:
+    """R = Z_1 + G Z_2 - Q obeys R' = R A (no noise): it decays whatever u; â -> a."""
+    rng = np.random.default_rng(3)
+    g = np.array([[8.0, 1.0], [-2.0, 7.0]])
+    member = AccelerationMember(2, 0.7, 1.0)
+    q = np.column_stack([g @ [1.0, -2.0], g @ [0.3, 0.1], np.zeros(2)])
+    a = np.array([0.02, -0.01])
+    member.match_readout(q[:, 0])
+    g_pinv = np.linalg.inv(g)
+    for i in range(3000):
+        u = rng.normal(0.0, 0.2, 2)
+        q = _truth_step(q, g, u, a)
+        # e sampled at the end of the step, held over the next (error_hold: latest).
+        member.step(H, q[:, 0], u, g_pinv)
+    r = member.z1 + g @ member.z2 - q
+    assert np.abs(r).max() < 1e-3 * np.abs(q[:, :2]).max()
+    assert member.acceleration(g_pinv) == pytest.approx(a, abs=1e-4)
+    assert member.accel == pytest.approx(a, abs=1e-4)
+
+
+def test_predicted_noise_of_the_acceleration_estimate_matches_a_simulation() -> None:
+    """White noise on Ĝ^+ e: the filtered estimate's variance is the Lyapunov prediction."""
+    rng = np.random.default_rng(5)
+    member = AccelerationMember(2, 0.7, 1.0)
+    sigma = 0.05                 # per sample, each component of Ĝ^+ e (Ĝ = I)
+    samples = []
+    for i in range(150_000):
+        member.step(H, rng.normal(0.0, sigma, 2), np.zeros(2), np.eye(2))
+        if i > 2000 and i % 25 == 0:
+            samples.append(member.accel.copy())
+    measured = float(np.mean(np.sum(np.array(samples) ** 2, axis=1)))
+    predicted = member.accel_variance(2 * sigma ** 2 * H)
+    assert measured == pytest.approx(predicted, rel=0.15)
+    assert math.isnan(member.accel_variance(math.nan))
+
+
+def _feed(sel: AccelerationSelector, member: AccelerationMember, t: float, seconds: float,
+          accel: tuple[float, float], on_station: bool = True) -> tuple[float, list[bool]]:
+    states = []
+    for _ in range(int(round(seconds / H))):
+        t += H
+        member.accel = np.array(accel, dtype=float)
+        states.append(sel.update(t, H, member, 1e-6, on_station))
+    return t, states
+
+
+def test_selector_takes_a_steady_acceleration_and_hands_back_when_calm() -> None:
+    member = AccelerationMember(2, 0.7, 1.0)
+    sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0)
+    # Sigma 1 mm/s^2: limit 4 mm/s^2. A steady 10 mm/s^2 is taken once the long mean has
+    # caught up (within half of it), not at its first tick.
+    t, states = _feed(sel, member, 0.0, 10.0, (0.01, 0.0))
+    assert not states[0] and states[-1] and sel.takeovers == 1
+    first = states.index(True) * H
+    assert 3.0 < first < 8.0
+    # Calm: handed back after calm_time below 0.6 x the limit, not before.
+    t, states = _feed(sel, member, t, 4.9, (0.001, 0.0))
+    assert all(states)
+    t, states = _feed(sel, member, t, 0.3, (0.001, 0.0))
+    assert not states[-1]
+    # A manoeuvre (the schedule leaving its lower rungs) hands back at once.
+    sel.reset()
+    t, states = _feed(sel, member, t, 10.0, (0.01, 0.0))
+    assert states[-1]
+    t, states = _feed(sel, member, t, H, (0.01, 0.0), on_station=False)
+    assert states == [False]
+
+
+def test_selector_ignores_a_decaying_tail_and_noise() -> None:
+    """The tail a velocity step leaves (a decaying estimate) is not steady; noise is small."""
+    member = AccelerationMember(2, 0.7, 1.0)
+    sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0)
+    t, took = 0.0, []
+    for i in range(500):
+        t += H
+        member.accel = np.array([0.3 * math.exp(-t / 1.5), 0.0])
+        took.append(sel.update(t, H, member, 1e-6, True))
+    assert not any(took)
+    t, states = _feed(sel, member, t, 10.0, (0.003, 0.0))       # below the 4 mm/s^2 limit
+    assert not any(states)
