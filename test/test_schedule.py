@@ -188,7 +188,7 @@ def test_gate_scale_estimates_the_range_noise() -> None:
 
 
 # ----------------------------------------------------------------------- closed loop (reduced)
-def _manoeuvre_run(kind: str, seed: int) -> dict[str, float]:
+def _manoeuvre_run(kind: str, seed: int, **supervisor: float) -> dict[str, float]:
     """One run of benchmarks/bench_manoeuvres.py's class on the default triangle."""
     from pathlib import Path
     import sys
@@ -197,7 +197,7 @@ def _manoeuvre_run(kind: str, seed: int) -> dict[str, float]:
     import bench_manoeuvres as bench
 
     from formation_keeper.core.config import ScenarioFile
-    base = ScenarioFile.load(bench.CONFIG)
+    base = ScenarioFile.load(bench.CONFIG, {'supervisor': supervisor} if supervisor else None)
     return bench.run_case(kind, 0, seed, 'supervisor', 90.0, base)
 
 
@@ -216,14 +216,25 @@ def test_station_schedule_keeps_a_rotating_convoy() -> None:
     assert fig['steady_rms_m'] <= 0.10, fig
 
 
-def test_station_schedule_on_arcs_and_stops_measured() -> None:
-    """
-    Arcs and stop-and-go: what the schedule reaches today, as a guard against regressions.
+@pytest.mark.parametrize('seed', [0, 2])
+def test_acceleration_member_holds_arcs(seed: int) -> None:
+    """Arcs of 10-20 m at 0.5 m/s: steady RMS <= 3 cm, under 10 cm within 40 s (the target)."""
+    fig = _manoeuvre_run('arc', seed)
+    assert fig['steady_rms_m'] <= 0.03 and fig['first_10cm_s'] <= 40.0, fig
 
-    Neither meets its target yet (arcs: steady RMS <= 3 cm; stops: peaks <= 0.4 m after every
-    one): docs/benchmarks.md has the figures. The fine mode alone gives 0.5 m and 1.2 m here.
+
+def test_arcs_need_the_acceleration_member() -> None:
+    """The same arc without it: the constant-velocity model's bias (docs/algorithm.md 10.1)."""
+    fig = _manoeuvre_run('arc', 0, accel_estimator_margin=0.0)
+    assert fig['steady_rms_m'] > 0.035, fig
+
+
+def test_station_schedule_on_stops_measured() -> None:
     """
-    arc = _manoeuvre_run('arc', 0)
-    assert arc['steady_rms_m'] <= 0.07, arc
+    Stop-and-go: what the schedule reaches today, as a guard against regressions.
+
+    It does not meet its target in every run (peaks <= 0.4 m after every stop and go, RMS
+    <= 10 cm): docs/benchmarks.md Sec. 4 has the figures. The fine mode alone gives 1.2 m here.
+    """
     stops = _manoeuvre_run('stop_go', 0)
     assert stops['rms_after_first_m'] <= 0.13 and stops['peak_m'] <= 0.6, stops
