@@ -48,7 +48,7 @@ def test_estimator_error_decays_and_the_acceleration_is_found() -> None:
     a = np.array([0.02, -0.01])
     member.match_readout(q[:, 0])
     g_pinv = np.linalg.inv(g)
-    for i in range(3000):
+    for _ in range(3000):
         u = rng.normal(0.0, 0.2, 2)
         q = _truth_step(q, g, u, a)
         # e sampled at the end of the step, held over the next (error_hold: latest).
@@ -112,7 +112,7 @@ def test_selector_ignores_a_decaying_tail_and_noise() -> None:
     member = AccelerationMember(2, 0.7, 1.0)
     sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0)
     t, took = 0.0, []
-    for i in range(500):
+    for _ in range(500):
         t += H
         member.accel = np.array([0.3 * math.exp(-t / 1.5), 0.0])
         took.append(sel.update(t, H, member, 1e-6, True))

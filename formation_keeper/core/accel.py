@@ -1,5 +1,5 @@
 r"""
-The acceleration member (beyond the paper): a second-order internal model beside E.
+The acceleration member (beyond the paper): a second internal model beside E (Sec. 10.2).
 
 The paper's estimator E (eqs. 25-26) models a formation at constant velocity: ``Q = [q_1 q_2]``
 with ``q_2 = G (u_0 - v)`` constant when ``u = 0``. This member extends the model by the
@@ -11,17 +11,17 @@ Sec. 10.2):
     \dot q_1 = q_2, \quad \dot q_2 = q_3 + G u, \quad \dot q_3 = 0
     \qquad\Longleftrightarrow\qquad \dot Q = Q A_3 + G u c_3,
 
-with the 3 x 3 shift ``A_3``, ``b_3 = [1, 0, 0]^T`` and ``c_3 = [0, 1, 0]``. Its estimator has the
-paper's form, ``Z_1' = Z_1 A + e f`` and ``Z_2' = Z_2 A + u c_3`` with ``A = A_3 - b_3 f`` (a triple
-pole at ``-POLE_FACTOR lambda``), and the same error equation ``R' = R A + (e - q_1) f`` for
-``R = Z_1 + G Z_2 - Q``: R decays whatever drives the loop, as long as ``Z_2`` is driven by the
-rate actually applied. The certainty-equivalence law is eq. 27 with ``k = [-p^2, -2p, -1]``: the
-last entry cancels the estimated acceleration, the others place the double pole of
-``q_1`` at ``-p``.
+with the 3 x 3 shift ``A_3``, ``b_3 = [1, 0, 0]^T`` and ``c_3 = [0, 1, 0]``. Its estimator has
+the paper's form, ``Z_1' = Z_1 A + e f`` and ``Z_2' = Z_2 A + u c_3`` with ``A = A_3 - b_3 f``
+(a triple pole at ``-1.5 lambda``), and the same error equation ``R' = R A + (e - q_1) f`` for
+``R = Z_1 + G Z_2 - Q``: R decays whatever drives the loop, as long as ``Z_2`` is driven by
+the rate actually applied. The certainty-equivalence law is eq. 27 with
+``k = [-p^2, -2p, -1]``: the last entry cancels the estimated acceleration, the others place
+the double pole of ``q_1`` at ``-p``.
 
 :class:`AccelerationMember` holds the states and integrates them exactly over a step with ``e``
-and the applied rate held; it has no view on when it is in charge (the supervisor's selection,
-:class:`AccelerationSelector`, decides).
+and the applied rate held; :class:`AccelerationSelector` decides when it commands. The
+supervisor (:mod:`formation_keeper.core.supervisor`) composes them.
 """
 
 from __future__ import annotations

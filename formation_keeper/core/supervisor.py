@@ -352,7 +352,7 @@ class Supervisor:
         z2_new = y[m:, ROW_Z2]
         accel = self.accel
         in_charge = accel is not None and self.accel_selector.active
-        if in_charge:
+        if accel is not None and in_charge:
             # The acceleration member commands (Sec. 10.2): its rate, held over the step.
             u_new = u0 + h * accel.rate(self.logic.g_pinv)
         applied, saturated = self.limiter.limit(u0, u_new, h)
