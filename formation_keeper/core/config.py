@@ -178,7 +178,7 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'long mean) before the acceleration member takes charge.', 0.0, 1000.0),
     _spec('accel_calm_time', DOUBLE, 5.0, 's',
           'The acceleration member hands back to the constant-velocity model once its '
-          'estimate has stayed below half its limit this long.', 0.0, 1000.0),
+          'estimate has stayed below 0.6 times its take-over limit this long.', 0.0, 1000.0),
     _spec('dwell_time', DOUBLE, 1.0, 's',
           'tau_D: minimum time between switches of the estimate G-hat.', 1e-3, 1000.0),
     _spec('computation_time', DOUBLE, 0.1, 's',
