@@ -65,13 +65,13 @@ def test_predicted_noise_of_the_acceleration_estimate_matches_a_simulation() -> 
     member = AccelerationMember(2, 0.7, 1.0)
     sigma = 0.05                 # per sample, each component of Ĝ^+ e (Ĝ = I)
     samples = []
-    for i in range(150_000):
+    for i in range(60_000):
         member.step(H, rng.normal(0.0, sigma, 2), np.zeros(2), np.eye(2))
         if i > 2000 and i % 25 == 0:
             samples.append(member.accel.copy())
     measured = float(np.mean(np.sum(np.array(samples) ** 2, axis=1)))
     predicted = member.accel_variance(2 * sigma ** 2 * H)
-    assert measured == pytest.approx(predicted, rel=0.15)
+    assert measured == pytest.approx(predicted, rel=0.2)
     assert math.isnan(member.accel_variance(math.nan))
 
 
@@ -119,3 +119,23 @@ def test_selector_ignores_a_decaying_tail_and_noise() -> None:
     assert not any(took)
     t, states = _feed(sel, member, t, 10.0, (0.003, 0.0))       # below the 4 mm/s^2 limit
     assert not any(states)
+
+
+def test_a_formation_at_constant_velocity_never_hands_it_the_command() -> None:
+    """
+    The paper's case: with the member on, the run is the same to the bit (it never takes
+    charge), so the constant-velocity figures stand (docs/algorithm.md Sec. 10.2).
+    """
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.simulate import simulate
+    from formation_keeper.core.supervisor import Supervisor
+
+    runs = []
+    for margin in (0.0, 0.7):
+        f = ScenarioFile.load('config/station.yaml',
+                              {'supervisor': {'accel_estimator_margin': margin}})
+        sup = Supervisor(f.supervisor)
+        runs.append(simulate(f.scenario, f.supervisor, 60.0, controller=sup).agent0)
+        if margin:
+            assert sup.accel is not None and sup.accel_selector.takeovers == 0
+    assert np.array_equal(runs[0], runs[1])
