@@ -105,6 +105,11 @@ def test_selector_takes_a_steady_acceleration_and_hands_back_when_calm() -> None
     assert states[-1]
     t, states = _feed(sel, member, t, H, (0.01, 0.0), on_station=False)
     assert states == [False]
+    # Back on station, the steadiness is timed afresh: hold_time again before taking charge.
+    t, states = _feed(sel, member, t, 2.9, (0.01, 0.0))
+    assert not any(states)
+    t, states = _feed(sel, member, t, 0.2, (0.01, 0.0))
+    assert states[-1]
 
 
 def test_selector_ignores_a_decaying_tail_and_noise() -> None:

@@ -208,6 +208,7 @@ class AccelerationSelector:
         if not on_station:
             self.active = False
             self._calm_since = math.nan
+            self._steady_since = math.nan
             return False
         if not self.active:
             diff = accel - self._long
