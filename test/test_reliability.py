@@ -502,8 +502,15 @@ class TestRangeFaults:
 
 def _slow_link_converges(context: Context, procs: Processes, seconds: float,
                          bound: float | None) -> float:
+    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputlog import decode_inputs
+    from formation_keeper.nodes.supervisor import INPUTS_QOS
+
     mon = Monitor(context, schedule={'faults': [{'kind': 'rate_limit', 'links': ['n3'],
                                                  'hz': 1.0}]})
+    logs: list[Float64MultiArray] = []
+    mon.node.create_subscription(Float64MultiArray, 'supervisor/inputs', logs.append,
+                                 INPUTS_QOS)
     try:
         _start_stack(procs, ('stale_timeout:=1.5',))
         assert mon.spin_until(lambda: len(mon.errors) > 5, STARTUP_TIMEOUT)
@@ -512,10 +519,21 @@ def _slow_link_converges(context: Context, procs: Processes, seconds: float,
         errors = mon.error_since(start)
         final = mon.error_since(time.monotonic() - 5.0)
         status = mon.state_series('status', start + 2.0)
+        # When the supervisor took n3's samples in (its input log, node clock): a stale tick
+        # is right only after a gap over stale_timeout there, which a starved test process or
+        # node can make (a loaded CI run saw 18 stale ticks); the proxy's own gaps say which.
+        ticks = [decode_inputs(list(r)) for m in logs for r in records_of(
+            list(m.data), [d.label for d in m.layout.dim], [d.size for d in m.layout.dim])]
+        received = [t for tk in ticks for link, t, _, _ in tk.samples if link == 2]
+        gaps = np.diff(received[1:]) if len(received) > 2 else np.zeros(1)
+        sent = np.diff(mon.proxy.forward_times['n3'][1:]) if mon.proxy else np.zeros(1)
+        stale = status.count(STALE_CODE)
         _report(f'slow link (1 Hz, stale_timeout 1.5 s): truth range error {errors[0]:.2f} m '
                 f'-> mean {np.mean(final):.3f} m, max {max(final):.3f} m over the last 5 s of '
-                f'{seconds:g} s; {status.count(STALE_CODE)} stale ticks')
-        assert STALE_CODE not in status
+                f'{seconds:g} s; {stale} stale ticks; n3 gaps at most {max(gaps):.2f} s as '
+                f'received, {max(sent):.2f} s as sent')
+        assert len(received) >= 0.8 * seconds, len(received)      # n3 reached it at ~1 Hz
+        assert stale == 0 or max(gaps) > 1.5, (stale, max(gaps))
         # One link held for 1 s while the formation moves 0.36 m/s: slow, to a wider band.
         assert np.mean(final) < 0.5 * errors[0]
         if bound is not None:

@@ -198,6 +198,8 @@ class FaultProxy(_node_base()):  # type: ignore[misc]
         self.last_forward: dict[str, float] = dict.fromkeys(self.names, math.nan)
         # The same on the system clock (time.time(): the clock of ROS time stamps).
         self.last_forward_wall: dict[str, float] = dict.fromkeys(self.names, math.nan)
+        # Every forward's monotonic time, per link.
+        self.forward_times: dict[str, list[float]] = {n: [] for n in self.names}
         self.transitions: list[tuple[float, str, bool]] = []
         self._origin: float | None = time.monotonic() if self.schedule.clock == 'start' else None
         self._last_limited: dict[str, float] = dict.fromkeys(self.names, -math.inf)
@@ -303,6 +305,7 @@ class FaultProxy(_node_base()):  # type: ignore[misc]
         self.forwarded[link] += 1
         self.last_forward[link] = time.monotonic()
         self.last_forward_wall[link] = time.time()
+        self.forward_times[link].append(self.last_forward[link])
 
     def summary(self) -> str:
         """Received/forwarded per link and samples affected per fault kind."""
