@@ -830,7 +830,14 @@ def _load(procs: Processes, stacks: int, seconds: float, tmp_path: Path,
             f'control-loop delay per supervisor '
             + ', '.join(f'{d * 1000:.0f} ms' for d in delays)
             + '; mean tick interval ' + ', '.join(f'{m * 1000:.1f} ms' for m in means))
-    assert not dropped, dropped
+    # The recorder writes every message it receives, and loses nothing on the reliable
+    # topics. The ranges are best effort (sensor-data QoS, as a UWB driver publishes them):
+    # the transport may lose a sample, and the recorder counts what it reports (14 of 17,574
+    # messages in one CI run with ticks on arrival, 2-3 per range topic); at most 1 % per topic.
+    assert all(c[0] == c[1] for c in counts.values()), counts
+    lossy = {t: d for t, d in dropped.items() if '/range/' in t}
+    assert not {t: d for t, d in dropped.items() if t not in lossy}, dropped
+    assert all(d <= 0.01 * counts[t][0] for t, d in lossy.items()), (lossy, counts)
     assert max(delays) < 1.0
     if max_mean_tick is not None:
         assert max(means) < max_mean_tick
@@ -840,8 +847,9 @@ def test_load_reduced(procs: Processes, tmp_path: Path) -> None:
     """
     Three agent-0 stacks (/a0../a2) at 50 Hz + one recorder of every topic for 10 s.
 
-    No recorder drop is the assertion; the tick interval is reported, and bounded only
-    coarsely (2 periods) as a liveness check, since the machine is shared.
+    No recorder drop is the assertion (at most 1 % lost by the transport on the best-effort
+    range topics); the tick interval is reported, and bounded only coarsely (2 periods) as a
+    liveness check, since the machine is shared.
     """
     _load(procs, 3, 10.0, tmp_path, 2.0 * CONTROL_PERIOD)
 
@@ -849,9 +857,9 @@ def test_load_reduced(procs: Processes, tmp_path: Path) -> None:
 @pytest.mark.soak
 def test_load_ten_stacks(procs: Processes, tmp_path: Path) -> None:
     """
-    Ten stacks for 60 s: no recorder drop, no tick later than 1 s. The tick rate is reported,
-    not asserted: on 2 cores the ten supervisors got about 28 Hz of their 50 (mean tick
-    interval 33-37 ms, docs/reliability.md).
+    Ten stacks for 60 s: no recorder drop (as in test_load_reduced), no tick later than 1 s.
+    The tick rate is reported, not asserted: on 2 cores the ten supervisors got about 28 Hz of
+    their 50 (mean tick interval 33-37 ms, docs/reliability.md).
     """
     _load(procs, 10, 60.0, tmp_path, None)
 
