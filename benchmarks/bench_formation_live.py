@@ -114,7 +114,7 @@ def measure(count: int, duration: float, warm_up: float, record: bool,
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from std_msgs.msg import Float64MultiArray
 
-    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputbatch import message_records
     from formation_keeper.core.inputlog import decode_inputs
 
     config = formation_file(count, workdir / f'formation_{count}.yaml')
@@ -135,9 +135,7 @@ def measure(count: int, duration: float, warm_up: float, record: bool,
     window = {'on': False}
 
     def on_inputs(name: str, msg: Float64MultiArray) -> None:
-        dims = msg.layout.dim
-        for record_ in records_of(list(msg.data), [d.label for d in dims],
-                                  [d.size for d in dims]):
+        for record_ in message_records(msg):
             tick = decode_inputs(list(record_))
             if window['on'] or not ticks[name]:
                 ticks[name].append((tick.t, tick.tick))

@@ -129,7 +129,7 @@ def measure(duration: float, domain: int, params: list[str] | None = None) -> di
     from std_msgs.msg import Float64MultiArray, String
     import yaml
 
-    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputbatch import message_records
     from formation_keeper.core.inputlog import decode_inputs
     from formation_keeper.nodes import conversions as conv
 
@@ -177,9 +177,7 @@ def measure(duration: float, domain: int, params: list[str] | None = None) -> di
             pub.publish(msg)
 
     def on_inputs(msg: Float64MultiArray) -> None:
-        dims = msg.layout.dim
-        for record in records_of(list(msg.data), [d.label for d in dims],
-                                 [d.size for d in dims]):
+        for record in message_records(msg):
             tick = decode_inputs(list(record))
             status[0] = tick.status
             if measuring[0]:

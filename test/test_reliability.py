@@ -502,7 +502,7 @@ class TestRangeFaults:
 
 def _slow_link_converges(context: Context, procs: Processes, seconds: float,
                          bound: float | None) -> float:
-    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputbatch import message_records
     from formation_keeper.core.inputlog import decode_inputs
     from formation_keeper.nodes.supervisor import INPUTS_QOS
 
@@ -522,8 +522,7 @@ def _slow_link_converges(context: Context, procs: Processes, seconds: float,
         # When the supervisor took n3's samples in (its input log, node clock): a stale tick
         # is right only after a gap over stale_timeout there, which a starved test process or
         # node can make (a loaded CI run saw 18 stale ticks); the proxy's own gaps say which.
-        ticks = [decode_inputs(list(r)) for m in logs for r in records_of(
-            list(m.data), [d.label for d in m.layout.dim], [d.size for d in m.layout.dim])]
+        ticks = [decode_inputs(list(r)) for m in logs for r in message_records(m)]
         received = [t for tk in ticks for link, t, _, _ in tk.samples if link == 2]
         gaps = np.diff(received[1:]) if len(received) > 2 else np.zeros(1)
         sent = np.diff(mon.proxy.forward_times['n3'][1:]) if mon.proxy else np.zeros(1)

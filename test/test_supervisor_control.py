@@ -297,7 +297,7 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
 
     from formation_keeper.analysis.replay import replay
     from formation_keeper.bag.writer import BagWriter
-    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputbatch import message_records
     from formation_keeper.core.inputlog import decode_inputs
     op, _ = open_loop
     assert op.config is not None and op.inputs
@@ -308,8 +308,7 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
     for k, msg in enumerate(op.inputs):
         writer.write(f'{NAMESPACE}/supervisor/inputs', serialize_message(msg), 2 + k)
     writer.close()
-    records = [record for m in op.inputs for record in records_of(
-        list(m.data), [d.label for d in m.layout.dim], [d.size for d in m.layout.dim])]
+    records = [record for m in op.inputs for record in message_records(m)]
     kinds = [ev.kind for r in records for ev in decode_inputs(r).events]
     assert kinds == ['enable', 'enable', 'reset'], kinds
     summary = replay(tmp_path / 'bag').summary

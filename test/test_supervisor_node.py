@@ -361,7 +361,7 @@ def test_a_range_ticks_at_once_and_its_command_depends_on_it(context: Context) -
     """
     from rclpy.serialization import deserialize_message, serialize_message
 
-    from formation_keeper.core.inputbatch import records_of
+    from formation_keeper.core.inputbatch import message_records
     from formation_keeper.core.inputlog import decode_inputs
     from formation_keeper.core.supervisor import Supervisor
 
@@ -389,8 +389,7 @@ def test_a_range_ticks_at_once_and_its_command_depends_on_it(context: Context) -
         node.stop()                    # sends the last batch of the input log
     finally:
         node.destroy_node()
-    ticks = [decode_inputs(list(record)) for r in records for record in records_of(
-        list(r.data), [d.label for d in r.layout.dim], [d.size for d in r.layout.dim])]
+    ticks = [decode_inputs(list(record)) for r in records for record in message_records(r)]
     assert len(records) < 90 and len(ticks) == len(commands) - 1 == 90   # and the final zero
     assert [len(tk.samples) for tk in ticks] == [1] * 90
     assert all(tk.samples[0][1] == tk.t for tk in ticks)        # ticked on arrival

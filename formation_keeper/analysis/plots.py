@@ -18,6 +18,15 @@ def _pyplot():  # type: ignore[no-untyped-def]
     return plt
 
 
+def _run_panels(plt: Any, size: tuple[float, float]) -> tuple[Any, Any, Any, Any]:
+    """A run's figure: trajectories (left), range error (top right), speed below it."""
+    fig = plt.figure(figsize=size, constrained_layout=True)
+    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.3])
+    ax_traj = fig.add_subplot(grid[:, 0])
+    ax_err = fig.add_subplot(grid[0, 1])
+    return fig, ax_traj, ax_err, fig.add_subplot(grid[1, 1], sharex=ax_err)
+
+
 def plot_run(path: str | Path, t: FloatArray, agent0: FloatArray, neighbors: FloatArray,
              range_error: FloatArray, switch_times: Sequence[float],
              speed: FloatArray | None = None, threshold: float | None = None,
@@ -27,11 +36,7 @@ def plot_run(path: str | Path, t: FloatArray, agent0: FloatArray, neighbors: Flo
     instants marked (top right) and the command speed (bottom right).
     """
     plt = _pyplot()
-    fig = plt.figure(figsize=(13, 6.5), constrained_layout=True)
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.3])
-    ax_traj = fig.add_subplot(grid[:, 0])
-    ax_err = fig.add_subplot(grid[0, 1])
-    ax_speed = fig.add_subplot(grid[1, 1], sharex=ax_err)
+    fig, ax_traj, ax_err, ax_speed = _run_panels(plt, (13, 6.5))
     colors = plt.rcParams['axes.prop_cycle'].by_key()['color']
     for i in range(neighbors.shape[1]):
         c = colors[(i + 1) % len(colors)]
@@ -191,11 +196,7 @@ def plot_formation(path: str | Path, result: Any, threshold: float | None = None
     follower's command speed (bottom right).
     """
     plt = _pyplot()
-    fig = plt.figure(figsize=(14, 7), constrained_layout=True)
-    grid = fig.add_gridspec(2, 2, width_ratios=[1.0, 1.3])
-    ax_traj = fig.add_subplot(grid[:, 0])
-    ax_err = fig.add_subplot(grid[0, 1])
-    ax_speed = fig.add_subplot(grid[1, 1], sharex=ax_err)
+    fig, ax_traj, ax_err, ax_speed = _run_panels(plt, (14, 7))
     formation = result.formation
     for i, name in enumerate(formation.leader_names):
         line, = ax_traj.plot(result.leaders[:, i, 0], result.leaders[:, i, 1], '-', lw=0.9,

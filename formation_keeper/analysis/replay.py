@@ -36,7 +36,7 @@ from formation_keeper.core.config import (
     SupervisorConfig,
 )
 from formation_keeper.core.errors import FormationKeeperError
-from formation_keeper.core.inputbatch import records_of
+from formation_keeper.core.inputbatch import message_records
 from formation_keeper.core.inputlog import decode_inputs, ENABLE, Event, RESET, RESHAPE, Tick
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.supervisor import Supervisor
@@ -124,11 +124,8 @@ def _ticks_from_input_log(reader: Any, topic: str) -> list[Tick]:
     from formation_keeper.ros_messages import deserialize
     ticks = []
     for msg in reader.messages([topic]):
-        array = deserialize(msg.data, msg.type)
-        dims = array.layout.dim
         # A batch of several ticks' records, or one record (logs before batching).
-        for record in records_of(list(array.data), [d.label for d in dims],
-                                 [d.size for d in dims]):
+        for record in message_records(deserialize(msg.data, msg.type)):
             ticks.append(decode_inputs(list(record)))
     return ticks
 

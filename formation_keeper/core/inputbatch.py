@@ -17,7 +17,7 @@ A message without that label is one record, as every log before batching holds, 
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 from formation_keeper.core.errors import FormationKeeperError
 
@@ -62,3 +62,13 @@ def records_of(data: Sequence[float], labels: Sequence[str],
     if labels and labels[0] == BATCH_LABEL:
         return split_records(data, int(sizes[0]))
     return [data]
+
+
+def message_records(msg: Any) -> list[Sequence[float]]:
+    """
+    The records of one ``~/inputs`` message, from anything shaped like a
+    ``std_msgs/Float64MultiArray`` (``data`` and ``layout.dim`` with ``label`` and ``size``;
+    the core imports no messages).
+    """
+    dims = msg.layout.dim
+    return records_of(list(msg.data), [d.label for d in dims], [d.size for d in dims])
