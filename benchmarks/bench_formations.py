@@ -4,7 +4,7 @@ Formations of many robots (headless): the targets of docs/benchmarks.md Sec. 7, 
 Usage::
 
     python benchmarks/bench_formations.py six [--path straight|arc] [--seeds 1 2 3]
-        [--duration S] [--threshold M] [--within S] [--speed MPS] [--radius M] [--station]
+        [--duration S] [--threshold M] [--within S] [--speed MPS] [--radius M] [--fine-mode]
         [--config FILE] [--json FILE]
     python benchmarks/bench_formations.py sweep [--trials 200] [--seed 0] [--jobs 2]
         [--duration 180] [--out DIR]
@@ -12,11 +12,11 @@ Usage::
 ``six`` runs config/six_robots.yaml (three leaders, three followers in a chain) for each seed,
 on its arc or, with ``--path straight``, on a straight line at ``--speed`` along +x
 (``--radius`` and ``--speed`` set the arc: ``path_segments [0, speed, speed / radius]``), with
-the file's supervisors, or the station schedule with ``--station``
-(``track_estimator_margin: 2.5`` for every follower). It prints each follower's convergence
-time (under ``--threshold`` to the end of the run), steady RMS (second half of the run) and its
-distance from its target at the end, and whether every follower met "under the threshold within
-``--within`` s" and, with ``--rms``, "steady RMS at most that".
+the file's supervisors (the defaults: the station schedule), or the fine mode alone with
+``--fine-mode`` (``track_estimator_margin: 0`` for every follower). It prints each follower's
+convergence time (under ``--threshold`` to the end of the run), steady RMS (second half of the
+run) and its distance from its target at the end, and whether every follower met "under the
+threshold within ``--within`` s" and, with ``--rms``, "steady RMS at most that".
 
 ``sweep`` draws ``--trials`` random formations of 4 to 10 agents (uniform): the leaders a
 random triangle as the single-agent sweep draws it (``formation_keeper.sweep.random_triangle``,
@@ -62,7 +62,7 @@ from formation_keeper.core.geometry import cross2, g_matrix, rotation  # noqa: E
 from formation_keeper.sweep import random_triangle  # noqa: E402
 
 CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'six_robots.yaml'
-STATION = {'track_estimator_margin': 2.5}
+FINE_MODE = {'track_estimator_margin': 0.0}
 #: Random formations: agents, neighbours, distances (m), starts (m), speed (m/s).
 AGENTS = (4, 10)
 NEIGHBOURS = (2, 3)
@@ -83,8 +83,8 @@ NOISE = 0.05
 
 # ------------------------------------------------------------------------------- six robots
 def six_formation(config: Path, path: str, speed: float, radius: float,
-                  station: bool) -> Formation:
-    """config/six_robots.yaml on the chosen path, with the station schedule if asked."""
+                  fine_mode: bool) -> Formation:
+    """config/six_robots.yaml on the chosen path, with the fine mode alone if asked."""
     sections = copy.deepcopy(load_params_sections(config))
     for key, params in sections:
         node = key.strip('/').split('/')[-1]
@@ -95,15 +95,15 @@ def six_formation(config: Path, path: str, speed: float, radius: float,
             elif path == 'arc' and radius > 0.0:
                 params['path_segments'] = [0.0, speed, speed / radius]
                 params['formation_velocity'] = [1.0, 0.0]
-        elif node == 'supervisor' and station:
-            params.update(STATION)
+        elif node == 'supervisor' and fine_mode:
+            params.update(FINE_MODE)
     return formation_from_sections(sections)
 
 
 def cmd_six(args: argparse.Namespace) -> int:
     """The six-robot targets: per seed and follower, convergence and steady RMS."""
     formation = six_formation(Path(args.config), args.path, args.speed, args.radius,
-                              args.station)
+                              args.fine_mode)
     rows = []
     met = True
     for seed in args.seeds:
@@ -127,7 +127,7 @@ def cmd_six(args: argparse.Namespace) -> int:
                   + ('' if ok else '  <- misses'), flush=True)
     what = (f'every follower under {args.threshold * 100:g} cm within {args.within:g} s'
             + ('' if args.rms is None else f', steady RMS <= {args.rms * 100:g} cm'))
-    print(f'{args.path}, {"station schedule" if args.station else "file supervisors"}: '
+    print(f'{args.path}, {"fine mode alone" if args.fine_mode else "file supervisors"}: '
           f'{what}: {"met" if met else "NOT met"} on seeds {args.seeds}')
     if args.json:
         Path(args.json).write_text(json.dumps({'rows': rows, 'met': met}, indent=2) + '\n')
@@ -335,7 +335,7 @@ def main() -> int:
     p.add_argument('--rms', type=float, default=None, help='steady RMS bound, m')
     p.add_argument('--speed', type=float, default=0.3, help='m/s (straight; arc with --radius)')
     p.add_argument('--radius', type=float, default=0.0, help='arc radius, m (0: the file)')
-    p.add_argument('--station', action='store_true', help='track_estimator_margin: 2.5')
+    p.add_argument('--fine-mode', action='store_true', help='track_estimator_margin: 0')
     p.add_argument('--json', default=None)
     p.set_defaults(func=cmd_six)
     p = sub.add_parser('sweep', help='random formations of 4-10 agents')

@@ -5,13 +5,14 @@ Usage: ``python benchmarks/bench_manoeuvres.py [--config FILE] [--triangles N] [
 [--duration S] [--controllers supervisor oracle ekf] [--json FILE]``. For every class, triangle
 and seed it runs the headless closed loop (5 cm Gaussian range noise, 50 Hz, full-circle heading
 uncertainty, agent 0 starting 5-10 m from its target, the supervisor parameters of ``--config``:
-config/manoeuvres.yaml, whose supervisor has the station schedule's tracking gains, by default;
-config/default.yaml for the fine mode alone) and prints, per class and controller, the figures
-the targets are stated in:
+config/default.yaml, the defaults, by default; ``--set track_estimator_margin=0`` for the fine
+mode alone) and prints, per class and controller, the figures the targets are stated in:
 
-* ``arc`` (radius 10-20 m, 0.5 m/s, translating) and ``arc_rotating`` (radius 15-25 m,
-  0.4 m/s, ``formation_rotates``): steady RMS of the range-error norm (second half of the run)
-  and the time of the first entry under 10 cm;
+* ``arc`` (radius 10-20 m, 0.5 m/s, translating), ``arc_slow`` (radius 10-40 m, 0.2-0.4 m/s,
+  translating: the rest of the target's "radius >= 10 m at <= 0.5 m/s", accelerations of
+  1-16 mm/s^2 against arc's 12.5-25) and ``arc_rotating`` (radius 15-25 m, 0.4 m/s,
+  ``formation_rotates``): steady RMS of the range-error norm (second half of the run) and the
+  time of the first entry under 10 cm;
 * ``steps`` (45 degrees turned over 1 s every 10 s, 0.4 m/s) and ``stop_go`` (0.6 m/s, 10 s
   moving, 3 s stopped): after each manoeuvre that starts once the run is under 10 cm, the peak
   of the norm before the next one and the time until it is back under 10 cm for good (within
@@ -45,7 +46,7 @@ from formation_keeper.core.scenario import formation_scenario  # noqa: E402
 from formation_keeper.core.simulate import simulate  # noqa: E402
 from formation_keeper.sweep import random_triangle  # noqa: E402
 
-CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'manoeuvres.yaml'
+CONFIG = Path(__file__).resolve().parents[1] / 'config' / 'default.yaml'
 THRESHOLD = 0.10      # m: "under 10 cm"
 QUARTER = math.pi / 4
 
@@ -53,6 +54,7 @@ QUARTER = math.pi / 4
 TARGETS = {
     'straight': {'steady_rms_m': 0.03, 'first_10cm_s': 40.0},
     'arc': {'steady_rms_m': 0.03, 'first_10cm_s': 40.0},
+    'arc_slow': {'steady_rms_m': 0.03, 'first_10cm_s': 40.0},
     'arc_rotating': {'steady_rms_m': 0.10},
     'steps': {'peak_m': 0.4, 'recovery_s': 6.0, 'rms_after_first_m': 0.10},
     'stop_go': {'peak_m': 0.4, 'recovery_s': 6.0, 'rms_after_first_m': 0.10},
@@ -67,6 +69,9 @@ def _path(kind: str, rng: np.random.Generator) -> tuple[list[float], bool, bool,
     if kind == 'arc':
         radius = rng.uniform(10.0, 20.0)
         return [1000.0, 0.5, side * 0.5 / radius], False, False, []
+    if kind == 'arc_slow':
+        radius, speed = rng.uniform(10.0, 40.0), rng.uniform(0.2, 0.4)
+        return [1000.0, speed, side * speed / radius], False, False, []
     if kind == 'arc_rotating':
         radius = rng.uniform(15.0, 25.0)
         return [1000.0, 0.4, side * 0.4 / radius], False, True, []
@@ -162,7 +167,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split('\n\n')[0])
     parser.add_argument('--config', default=str(CONFIG),
                         help='parameters file whose supervisor section is used '
-                        '(config/manoeuvres.yaml)')
+                        '(config/default.yaml)')
     parser.add_argument('--triangles', type=int, default=3, help='triangles per class (3)')
     parser.add_argument('--seeds', type=int, default=3, help='seeds per triangle (3)')
     parser.add_argument('--duration', type=float, default=120.0, help='simulated s (120)')

@@ -2,8 +2,9 @@
 #
 # The same formation and agent 0 as config/default.yaml; the formation's motion differs: instead
 # of the paper's constant velocity (eq. 1) it follows a path of segments
-# [duration_s, speed_mps, turn_rate_radps, ...] (README, "Manoeuvring formations"); and the
-# supervisor adds the tracking gains of the station schedule and the acceleration member
+# [duration_s, speed_mps, turn_rate_radps, ...] (README, "Manoeuvring formations"). The
+# supervisor is the default one: its station gain schedule answers the manoeuvres with tracking
+# gains and holds the station with the fine ones, and its acceleration member holds arcs
 # (docs/algorithm.md Secs. 10.1-10.2).
 # Run it with `formation-keeper simulate config/manoeuvres.yaml --duration 120 --out DIR`, or
 # `formation-keeper launch config/manoeuvres.yaml`. Units are SI (REP 103). ROS 2 needs the
@@ -54,9 +55,9 @@
     heading_uncertainty: 3.14159          # rad half-width: the full circle
     geometry_tolerance: 0.05              # m
     max_speed: 2.0                        # m/s
-    # The station gain schedule: fast tracking gains whenever the formation manoeuvres, walked
-    # down to the fine gains when calm (0 = off, the fine mode alone, as in default.yaml).
+    # The defaults, written out: the station gain schedule's tracking gains (fast, whenever the
+    # formation manoeuvres, walked down to the fine gains when calm; 0 = the fine mode alone)
+    # and the acceleration member (a model with the formation velocity's rate, in charge while
+    # a steady acceleration, an arc, stands out of its noise; 0 = off).
     track_estimator_margin: 2.5           # 1/s
-    # The acceleration member (docs/algorithm.md Sec. 10.2): a model with the formation
-    # velocity's rate, put in charge while a steady acceleration (an arc) stands out of its noise.
     accel_estimator_margin: 0.7           # 1/s

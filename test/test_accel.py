@@ -137,10 +137,22 @@ def test_a_formation_at_constant_velocity_never_hands_it_the_command() -> None:
 
     runs = []
     for margin in (0.0, 0.7):
-        f = ScenarioFile.load('config/station.yaml',
+        f = ScenarioFile.load('config/default.yaml',
                               {'supervisor': {'accel_estimator_margin': margin}})
         sup = Supervisor(f.supervisor)
         runs.append(simulate(f.scenario, f.supervisor, 60.0, controller=sup).agent0)
         if margin:
             assert sup.accel is not None and sup.accel_selector.takeovers == 0
     assert np.array_equal(runs[0], runs[1])
+
+
+def test_the_member_needs_the_tracking_mode() -> None:
+    """Without tracking gains (the fine mode alone) there is no member: that schedule's runs."""
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.supervisor import Supervisor
+
+    on = ScenarioFile.load('config/default.yaml').supervisor
+    assert on.accel_estimator_margin > 0.0 and Supervisor(on).accel is not None
+    off = ScenarioFile.load('config/default.yaml',
+                            {'supervisor': {'track_estimator_margin': 0.0}}).supervisor
+    assert off.accel_estimator_margin > 0.0 and Supervisor(off).accel is None

@@ -36,6 +36,7 @@ def _supervisor_config(**over: object) -> SupervisorConfig:
     ('supervisor', 'tag_offset', [0.1, 0.2, 0.3]),
     ('supervisor', 'base_time_constant', -0.1),
     ('supervisor', 'max_angular_speed', 0.0),
+    ('supervisor', 'unicycle_track_margin', 0.0),
     ('neighbor_sim', 'agent0_model', 'tank'),
     ('neighbor_sim', 'base_time_constant', -0.3),
     ('neighbor_sim', 'max_acceleration', -1.0),
@@ -47,6 +48,32 @@ def test_bad_base_parameters_are_refused_by_name(section: str, name: str,
         ScenarioFile.load(DEFAULT, {section: {name: value}})
     assert err.value.parameter == name
     assert name in str(err.value)
+
+
+def test_unicycle_track_margin_must_stay_above_the_fine_gains() -> None:
+    with pytest.raises(ConfigError) as err:
+        ScenarioFile.load(DEFAULT, {'supervisor': {'base_type': 'unicycle',
+                                                   'unicycle_track_margin': 0.1}})
+    assert err.value.parameter == 'unicycle_track_margin'
+    assert 'fine_estimator_margin' in str(err.value)
+
+
+@pytest.mark.parametrize('base, tag, margin', [
+    ('holonomic', [0.0, 0.0], 2.5), ('unicycle', [0.0, 0.0], 1.0),
+    ('unicycle', [0.1, 0.0], 1.0), ('unicycle', [0.2, 0.0], 2.5),
+    ('unicycle', [-0.3, 0.1], 2.5)])
+def test_tracking_gains_are_capped_for_a_unicycle_steering_a_point_ahead(
+        base: str, tag: list[float], margin: float) -> None:
+    """
+    A tag within unicycle_lever (0.2 m) of the axle: the tracking gains at most
+    unicycle_track_margin (docs/algorithm.md Sec. 11); the ladder below them follows.
+    """
+    from formation_keeper.core.schedule import track_margin
+    cfg = _supervisor_config(base_type=base, tag_offset=tag)
+    assert track_margin(cfg) == margin
+    sup = Supervisor(cfg)
+    assert sup.track is not None and sup.track.margin == margin
+    assert sup.schedule.modes['ladder1'].margin < margin
 
 
 # ----------------------------------------------------------------------------------- drive
@@ -253,19 +280,30 @@ def test_scenario_config_defaults_are_the_paper_point() -> None:
     assert Body.is_ideal(cfg)
 
 
-def test_odometry_recovers_from_an_estop_without_overshoot() -> None:
-    """An e-stop of 10 s: driven by odometry, no overshoot after the release, faster back."""
+@pytest.mark.parametrize('schedule', ['station', 'fine_mode'])
+def test_odometry_recovers_from_an_estop_without_overshoot(schedule: str) -> None:
+    """
+    An e-stop of 10 s: driven by odometry, no overshoot after the release, faster back. With
+    the fine mode alone (``track_estimator_margin: 0``) the commands' wrong velocity takes a
+    slow loop a long way past the release; the station schedule's tracking gains take the
+    error at the release back quickly either way, and odometry is still faster.
+    """
     def estop(t: float, twist: tuple[float, float, float]) -> tuple[float, float, float]:
         return (0.0, 0.0, 0.0) if 30.0 <= t < 40.0 else twist
 
     figures = {}
     for source in ('command', 'odom'):
-        f = _file(sup={'velocity_source': source})
+        f = _file(sup={'velocity_source': source,
+                       **({'track_estimator_margin': 0.0} if schedule == 'fine_mode' else {})})
         res = simulate(f.scenario, f.supervisor, 70.0, seed=1, base_hook=estop)
         after = res.t >= 40.0
         at_release = float(res.range_error[after][0])
         above = np.nonzero((res.range_error > 0.10) & after)[0]
         figures[source] = (float(res.range_error[after].max()) / at_release,
                            float(res.t[above[-1]]) - 40.0)
-    assert figures['odom'][0] < 1.01 < figures['command'][0], figures
-    assert figures['odom'][1] < 0.6 * figures['command'][1], figures
+    assert figures['odom'][0] < 1.01, figures
+    if schedule == 'fine_mode':
+        assert figures['command'][0] > 1.01, figures
+        assert figures['odom'][1] < 0.6 * figures['command'][1], figures
+    else:
+        assert figures['odom'][1] < figures['command'][1], figures

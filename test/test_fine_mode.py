@@ -1,4 +1,8 @@
-"""The gain schedule (fine mode): quieter near the target, the paper's gains far from it."""
+"""
+The fine mode (the gain schedule without tracking gains, ``track_estimator_margin: 0``): quieter
+near the target, the paper's gains far from it. The default station schedule is
+test_schedule.py's.
+"""
 
 from __future__ import annotations
 
@@ -13,11 +17,13 @@ from formation_keeper.core.simulate import simulate
 from formation_keeper.core.supervisor import Supervisor
 
 CONFIG = 'config/default.yaml'
+# The fine mode alone: the station schedule's tracking gains (and the acceleration member) off.
+FINE_MODE = {'track_estimator_margin': 0.0}
 
 
 def _run(noise: float, rate: float, seed: int, fine: bool, duration: float = 90.0,
          changes: tuple[tuple[float, float, float], ...] = ()) -> tuple[float, Supervisor]:
-    f = ScenarioFile.load(CONFIG)
+    f = ScenarioFile.load(CONFIG, {'supervisor': FINE_MODE})
     scn = dataclasses.replace(f.scenario, noise_std=noise, range_rate=rate, seed=seed)
     sup_cfg = dataclasses.replace(f.supervisor, control_rate=rate,
                                   **({} if fine else {'fine_estimator_margin': 0.0}))
@@ -48,7 +54,7 @@ def test_fine_mode_hands_back_on_a_manoeuvre() -> None:
 
 def test_gains_change_keeps_the_command_continuous() -> None:
     """Entering the fine mode changes u (eq. 27), never the command u_0 (eq. 11)."""
-    f = ScenarioFile.load(CONFIG, {'supervisor': {'fine_noise_floor': 0.0}})
+    f = ScenarioFile.load(CONFIG, {'supervisor': {**FINE_MODE, 'fine_noise_floor': 0.0}})
     sup = Supervisor(f.supervisor)
     res = simulate(dataclasses.replace(f.scenario, noise_std=0.0), f.supervisor, 40.0,
                    controller=sup)
@@ -74,7 +80,7 @@ def test_bad_fine_mode_parameters_are_named(change: dict, parameter: str) -> Non
 
 def test_no_fine_mode_bound_without_fine_mode() -> None:
     """The dwell-time bound of the fine gains exists only with a fine mode."""
-    f = ScenarioFile.load(CONFIG)
+    f = ScenarioFile.load(CONFIG, {'supervisor': FINE_MODE})
     off = Supervisor(dataclasses.replace(f.supervisor, fine_estimator_margin=0.0))
     assert np.isnan(off.dwell_time_bound(fine=True))
     assert Supervisor(f.supervisor).dwell_time_bound(fine=True) > 0.0

@@ -223,16 +223,16 @@ def test_chained_followers_range_to_moving_followers() -> None:
     assert np.allclose(f3.ranges_true[:, 0], np.linalg.norm(f1 - res.followers[:, 2], axis=1))
 
 
-def _six_on(path: str, station: bool = False) -> Any:
-    """config/six_robots.yaml on a straight line at 0.3 m/s, or on its arc; station schedule."""
+def _six_on(path: str, fine_mode: bool = False) -> Any:
+    """config/six_robots.yaml on a straight line at 0.3 m/s, or on its arc; the fine mode alone."""
     sections = _sections()
     if path == 'straight':
         _section(sections, '**/neighbor_sim').update(path_segments=[],
                                                      formation_velocity=[0.3, 0.0])
-    if station:
+    if fine_mode:
         for key, params in sections:
             if key.endswith('/supervisor'):
-                params['track_estimator_margin'] = 2.5
+                params['track_estimator_margin'] = 0.0
     return formation_from_sections(sections)
 
 
@@ -248,13 +248,14 @@ def test_six_robots_every_follower_converges() -> None:
 
 def test_six_robots_on_their_arc() -> None:
     """
-    On the file's arc (20 m at 0.3 m/s) the station schedule brings every follower under
-    30 cm within 30 s; the default fine mode does not hold the arc (docs/benchmarks.md Sec. 7).
+    On the file's arc (20 m at 0.3 m/s) the default supervisors (the station schedule) bring
+    every follower under 30 cm within 35 s; the fine mode alone does not hold the arc
+    (docs/benchmarks.md Sec. 9).
     """
-    res = simulate_formation(_six_on('arc', station=True), 45.0, threshold=0.30)
+    res = simulate_formation(load_formation(SIX), 45.0, threshold=0.30)
     total = res.metrics['formation']
     assert total['converged'] and total['convergence_time_s'] < 35.0, res.metrics
-    fine = simulate_formation(load_formation(SIX), 45.0, threshold=0.30)
+    fine = simulate_formation(_six_on('arc', fine_mode=True), 45.0, threshold=0.30)
     assert not fine.metrics['formation']['converged']
 
 

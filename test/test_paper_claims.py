@@ -45,9 +45,9 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: 
     """
     Claim 1: with no errors, x_0 -> x* at least as fast as exp(-lambda_0 t), to < 1e-4 m.
 
-    With the paper's constant gains (no fine mode), at the rate lambda_0; with the fine mode
-    forced on (``fine_noise_floor: 0``: by default noiseless ranges keep the paper's gains), the
-    last metres are covered with the fine gains, at their rate.
+    With the paper's constant gains (no fine mode, no tracking gains), at the rate lambda_0;
+    with the fine mode alone forced on (``fine_noise_floor: 0``: otherwise noiseless ranges
+    keep the paper's gains), the last metres are covered with the fine gains, at their rate.
     """
     rng = np.random.default_rng(100 + case)
     shape = random_triangle(rng)
@@ -56,7 +56,7 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: 
         shape, target, orientation=rng.uniform(-math.pi, math.pi), offset=rng.uniform(-20, 20, 2),
         velocity=rng.uniform(-0.5, 0.5, 2), start_distance=rng.uniform(1.0, 15.0),
         start_bearing=rng.uniform(0, 2 * math.pi), heading=rng.uniform(-math.pi, math.pi),
-        supervisor_overrides={'max_speed': 0.0,
+        supervisor_overrides={'max_speed': 0.0, 'track_estimator_margin': 0.0,
                               **({'fine_noise_floor': 0.0} if fine
                                  else {'fine_estimator_margin': 0.0})})
     controller = Supervisor(sup)
@@ -70,11 +70,15 @@ def test_noise_free_convergence_is_exponential_at_rate_lambda0(case: int, fine: 
     assert res.metrics['ghat_stayed_in_parameter_set']
 
 
+@pytest.mark.parametrize('schedule', ['station', 'fine_mode'])
 @pytest.mark.parametrize('case', CASES[:4])
-def test_noiseless_ranges_keep_the_papers_gains_by_default(case: int) -> None:
+def test_noiseless_ranges_meet_claim_1_with_the_default_schedules(case: int,
+                                                                  schedule: str) -> None:
     """
-    Defaults, no errors: the fine mode is not entered (nothing to reject), so the paper's
-    claim 1 holds at the paper's rate: < 1e-4 m within 60 s.
+    Defaults, no errors, from 8 m: claim 1's < 1e-4 m within 60 s. The station schedule (the
+    default) walks down to the fine gains once calm; the fine mode alone
+    (``track_estimator_margin: 0``) is not entered (nothing to reject), so the paper's gains
+    keep it at the paper's rate.
     """
     rng = np.random.default_rng(200 + case)
     shape = random_triangle(rng)
@@ -82,11 +86,15 @@ def test_noiseless_ranges_keep_the_papers_gains_by_default(case: int) -> None:
     scn, sup = formation_scenario(
         shape, target, orientation=rng.uniform(-math.pi, math.pi), velocity=(0.3, -0.2),
         start_distance=8.0, start_bearing=rng.uniform(0, 2 * math.pi),
-        heading=rng.uniform(-math.pi, math.pi))
+        heading=rng.uniform(-math.pi, math.pi),
+        supervisor_overrides={} if schedule == 'station' else {'track_estimator_margin': 0.0})
     controller = Supervisor(sup)
     res = simulate(scn, sup, 60.0, controller=controller, track_target=True)
     assert np.linalg.norm(res.agent0[-1] - res.target[-1]) < 1e-4
-    assert controller.mode_changes == 0 and controller.gain_mode == 'coarse'
+    if schedule == 'fine_mode':
+        assert controller.mode_changes == 0 and controller.gain_mode == 'coarse'
+    else:
+        assert controller.gain_mode == 'fine'
 
 
 def _steady(noise_bound: float, misalignment: float, seed: int = 3) -> float:

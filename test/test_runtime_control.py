@@ -135,15 +135,20 @@ def _reshape_run(f: ScenarioFile, distance: float, angle: float, t_change: float
     return float(err[0]), float(err.max()), float(err[-10:].mean()), res
 
 
-@pytest.mark.parametrize('config', ['default.yaml', 'station.yaml', 'unicycle.yaml'])
+@pytest.mark.parametrize('config', ['default.yaml', 'fine_mode', 'unicycle.yaml'])
 @pytest.mark.parametrize('distance, angle', [(0.5, 0.3), (2.0, 4.0), (4.0, 1.0)])
 def test_reshaping_moves_agent0_to_its_new_place_without_overshoot(
         config: str, distance: float, angle: float) -> None:
     """
     A new place d m away: the peak error to it is at most d + 10 %, and agent 0 gets there
-    (docs/algorithm.md Sec. 9.10 has the figures).
+    (docs/algorithm.md Sec. 9.10 has the figures); with the default station schedule, with
+    the fine mode alone (``track_estimator_margin: 0``) and on a unicycle.
     """
-    f = ScenarioFile.load(ROOT / 'config' / config)
+    if config == 'fine_mode':
+        f = ScenarioFile.load(ROOT / 'config' / 'default.yaml',
+                              {'supervisor': {'track_estimator_margin': 0.0}})
+    else:
+        f = ScenarioFile.load(ROOT / 'config' / config)
     at_change, peak, end, res = _reshape_run(f, distance, angle)
     assert at_change == pytest.approx(distance, abs=0.05)
     assert peak <= 1.1 * distance, (at_change, peak)

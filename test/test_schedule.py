@@ -18,14 +18,15 @@ def _gains(margin: float, rate: float) -> Gains:
     return Gains(2, margin, rate, H)
 
 
-def _schedule(track: bool = True, fine: bool = True) -> StationSchedule:
+def _schedule(track: bool = True, fine: bool = True, drift_time: float = 0.0
+              ) -> StationSchedule:
     ladder = [_gains(1.0, 0.05), _gains(0.4, 0.045)] if track and fine else []
     return StationSchedule(
         _gains(0.6, 0.2), _gains(0.12, 0.04) if fine else None,
         _gains(2.5, 0.05) if track else None, enter_radius=0.2, exit_radius=0.6, hold_time=2.0,
         filter_time=1.0, track_enter_radius=1.0, track_exit_radius=2.0, track_hold_time=0.5,
         calm_time=0.6, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0, manoeuvre_radius=0.07,
-        ladder=ladder, drift_radius=0.05)
+        ladder=ladder, drift_radius=0.05, drift_time=drift_time)
 
 
 def _run(s: StationSchedule, t0: float, seconds: float, offset: tuple[float, float],
@@ -112,6 +113,26 @@ def test_a_bias_the_rung_cannot_hold_climbs_back_without_a_manoeuvre() -> None:
     assert memory_before < 1.5                    # a drift does not feed the memory
 
 
+def test_a_bias_climbs_only_once_it_has_lasted_the_drift_time() -> None:
+    """
+    A slow offset above the drift radius for less than ``drift_time`` (a noise excursion of the
+    slow filter) leaves the rung alone; one that lasts climbs, rung by rung, as before.
+    """
+    s = _schedule(drift_time=1.0)
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    assert s.mode == 'fine'
+    # 6 cm for 2.3 s: the slow filter (1 s) is above 5 cm from ln 6 = 1.8 s, for 0.5 s.
+    t, modes = _run(s, t, 2.3, (0.06, 0.0))
+    t, more = _run(s, t, 3.0, (0.0, 0.0))
+    assert modes + more == [] and s.mode == 'fine'
+    # 6 cm for good: above the limit from 1.8 s on, climbing 1 s later.
+    t, modes = _run(s, t, 2.7, (0.06, 0.0))
+    assert modes == []
+    t, modes = _run(s, t, 0.2, (0.06, 0.0))
+    assert modes[:3] == ['ladder2', 'ladder1', 'track'] and s.manoeuvres == 0
+
+
 def test_far_from_the_station_the_papers_gains_return() -> None:
     """Above the tracking exit radius: coarse."""
     s = _schedule()
@@ -164,9 +185,10 @@ def test_the_schedule_a_configuration_asks_for() -> None:
     cfg = SupervisorConfig.from_params(
         {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284, 5.4641],
          'nominal_neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.4641]})
-    assert schedule_name(cfg) == 'fine_mode'
-    assert schedule_name(dataclasses.replace(cfg, track_estimator_margin=2.5)) == 'station'
-    assert schedule_name(dataclasses.replace(cfg, fine_estimator_margin=0.0)) == 'fixed'
+    assert schedule_name(cfg) == 'station'
+    fine_mode = dataclasses.replace(cfg, track_estimator_margin=0.0)
+    assert schedule_name(fine_mode) == 'fine_mode'
+    assert schedule_name(dataclasses.replace(fine_mode, fine_estimator_margin=0.0)) == 'fixed'
 
 
 def test_gate_scale_estimates_the_range_noise() -> None:

@@ -121,15 +121,18 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'noise (standard deviation) of the low-passed offset estimate is at least this: '
           'slow gains buy noise rejection, worth nothing with noiseless ranges (about 0.6 mm '
           'of range noise on the default triangle). 0 = always.', 0.0, 100.0),
-    _spec('track_estimator_margin', DOUBLE, 0.0, '1/s',
+    _spec('track_estimator_margin', DOUBLE, 2.5, '1/s',
           'lambda of the tracking mode (the station gain schedule, beyond the paper): fast '
           'gains that follow a formation that turns, stops or changes heading, used from '
           'track_enter_radius on the way in and whenever a manoeuvre is detected on station, '
-          'walked down to the fine gains when calm. 0 = off (the fine mode alone); 2.5 for '
-          'manoeuvring formations (config/manoeuvres.yaml, docs/algorithm.md Sec. 10).',
-          0.0, 100.0),
-    _spec('track_convergence_rate', DOUBLE, 0.05, '1/s',
-          'lambda_0 of the tracking mode, below track_estimator_margin.', 1e-4, 100.0),
+          'walked down to the fine gains when calm (docs/algorithm.md Sec. 10.1). 0 = off: '
+          'the fine mode alone (and no acceleration member).', 0.0, 100.0),
+    _spec('track_convergence_rate', DOUBLE, 0.2, '1/s',
+          "lambda_0 of the tracking mode, below track_estimator_margin: the monitor's "
+          'forgetting (eq. 28) while tracking, geometric down the ladder to '
+          "fine_convergence_rate; the paper's convergence_rate, so that the monitor forgets "
+          "the tracking gains' noisy residuals as fast as the paper's design does.",
+          1e-4, 100.0),
     _spec('track_enter_radius', DOUBLE, 1.0, 'm',
           'On the way in, the tracking mode starts once the low-passed offset estimate '
           '|G-hat^+ e| has stayed below this for track_hold_time.', 0.0, 100.0),
@@ -150,6 +153,10 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'On a rung below the tracking one, a low-passed offset estimate above this (a bias the '
           'slower gains cannot hold, e.g. on an arc) sends the gains back up the ladder; going '
           'down needs it below half of this (4 sigma of its noise if larger).', 1e-3, 100.0),
+    _spec('track_drift_time', DOUBLE, 1.0, 's',
+          'How long the offset estimate must stay above the drift limit before the gains go '
+          'back up the ladder: a bias persists, a noise excursion of the low-passed estimate '
+          '(time constant fine_filter_time) does not. 0 = at once.', 0.0, 1000.0),
     _spec('manoeuvre_filter_time', DOUBLE, 0.2, 's',
           'Time constant of the fast low-pass filter on the offset estimate that detects a '
           'manoeuvre on the rungs below the tracking one; below fine_filter_time.', 1e-3, 100.0),
@@ -159,11 +166,12 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'variance it shows) and manoeuvre_radius.', 0.0, 100.0),
     _spec('manoeuvre_radius', DOUBLE, 0.07, 'm',
           'Smallest fast offset estimate that counts as a manoeuvre.', 0.0, 100.0),
-    _spec('accel_estimator_margin', DOUBLE, 0.0, '1/s',
+    _spec('accel_estimator_margin', DOUBLE, 0.7, '1/s',
           'lambda of the acceleration member (beyond the paper): an estimator and controller '
           "whose model adds the formation velocity's rate (a second-order internal model, "
           'docs/algorithm.md Sec. 10.2), run beside E and put in charge on station while its '
-          'acceleration estimate stands out of its noise. 0 = off.', 0.0, 100.0),
+          'acceleration estimate stands out of its noise (an arc). Needs the tracking mode. '
+          '0 = off.', 0.0, 100.0),
     _spec('accel_filter_time', DOUBLE, 1.0, 's',
           "Time constant of the low-pass filter on the acceleration member's estimate.",
           1e-3, 1000.0),
@@ -252,6 +260,11 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'unicycle: when the tag is closer to the axle than this (|tag_offset x| < lever), '
           'the point steered is this far ahead of the axle instead of the tag (heading '
           'tracking, docs/algorithm.md Sec. 11).', 1e-3, 100.0),
+    _spec('unicycle_track_margin', DOUBLE, 1.0, '1/s',
+          'unicycle steered at that point ahead (its tag within unicycle_lever of the axle): '
+          'the largest lambda of the tracking mode; faster designs ask more of the heading '
+          'tracking than it gives, and the station never calms (docs/algorithm.md Sec. 11).',
+          1e-3, 100.0),
 )
 
 SCENARIO_PARAMETERS: tuple[ParameterSpec, ...] = (
@@ -523,18 +536,19 @@ class SupervisorConfig:
     fine_ladder_steps: int = 2
     fine_ladder_time: float = 4.0
     fine_noise_floor: float = 1e-4
-    track_estimator_margin: float = 0.0
-    track_convergence_rate: float = 0.05
+    track_estimator_margin: float = 2.5
+    track_convergence_rate: float = 0.2
     track_enter_radius: float = 1.0
     track_exit_radius: float = 2.0
     track_hold_time: float = 0.5
     track_calm_time: float = 0.6
     track_ladder_steps: int = 3
     track_drift_radius: float = 0.05
+    track_drift_time: float = 1.0
     manoeuvre_filter_time: float = 0.2
     manoeuvre_sigmas: float = 4.0
     manoeuvre_radius: float = 0.07
-    accel_estimator_margin: float = 0.0
+    accel_estimator_margin: float = 0.7
     accel_filter_time: float = 1.0
     accel_sigmas: float = 4.0
     accel_floor: float = 0.002
@@ -565,6 +579,7 @@ class SupervisorConfig:
     heading_source: str = 'odom'
     base_time_constant: float = 0.0
     unicycle_lever: float = 0.2
+    unicycle_track_margin: float = 1.0
 
     @property
     def n(self) -> int:
@@ -652,6 +667,13 @@ def _check_tracking(v: Mapping[str, Any]) -> None:
         raise ConfigError('track_estimator_margin', f'the tracking gains must be faster than '
                           f'the fine ones (fine_estimator_margin = '
                           f'{v["fine_estimator_margin"]}), got {v["track_estimator_margin"]}')
+    if v['base_type'] == 'unicycle' and not \
+            v['unicycle_track_margin'] > max(v['track_convergence_rate'],
+                                             v['fine_estimator_margin']):
+        raise ConfigError('unicycle_track_margin', f'must exceed track_convergence_rate '
+                          f'({v["track_convergence_rate"]}) and fine_estimator_margin '
+                          f'({v["fine_estimator_margin"]}): it caps the tracking gains, which '
+                          f'must stay faster than both, got {v["unicycle_track_margin"]}')
     if v['manoeuvre_filter_time'] >= v['fine_filter_time']:
         raise ConfigError('manoeuvre_filter_time', f'must be below fine_filter_time '
                           f'({v["fine_filter_time"]} s): the detector compares the two filters')

@@ -143,9 +143,10 @@ class StationSchedule:
     * back to ``track`` from any lower rung: a manoeuvre, the lag-compensated fast offset
       above ``manoeuvre_sigmas`` times its noise (predicted from the links' range noise, see
       :meth:`_manoeuvre`) and above ``manoeuvre_radius``;
-    * up the ladder when the slow offset exceeds the drift limit, ``track_drift_radius`` or
-      ``manoeuvre_sigmas`` times the slow offset's noise, whichever is larger (a bias the rung
-      cannot hold, e.g. an arc's);
+    * up the ladder when the slow offset has stayed above the drift limit for ``drift_time``
+      (the limit: ``track_drift_radius`` or ``manoeuvre_sigmas`` times the slow offset's
+      noise, whichever is larger; a bias the rung cannot hold, e.g. an arc's, lasts, a noise
+      excursion of the slow filter does not);
     * track -> coarse above ``track_exit_radius``; from the lower rungs, above ``exit_radius``
       to ``track`` (to ``coarse`` without tracking gains).
 
@@ -176,7 +177,7 @@ class StationSchedule:
                  manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.07,
                  ladder: Sequence[Gains] = (), drift_radius: float = math.inf,
                  fine_ladder: Sequence[Gains] = (), fine_ladder_time: float = 0.0,
-                 noise_floor: float = 0.0) -> None:
+                 noise_floor: float = 0.0, drift_time: float = 0.0) -> None:
         if fine is None and track is None:
             raise ValueError('a station schedule needs fine or tracking gains')
         self.coarse = coarse
@@ -194,6 +195,7 @@ class StationSchedule:
         self.manoeuvre_sigmas = manoeuvre_sigmas
         self.manoeuvre_radius = manoeuvre_radius
         self.drift_radius = drift_radius
+        self.drift_time = drift_time
         self.fine_ladder_time = fine_ladder_time
         self.noise_floor = noise_floor
         # The station rungs from fast to slow: track, the ladder, fine (the fine mode: its
@@ -242,6 +244,7 @@ class StationSchedule:
         self._predicted = math.nan
         self._noise_at = -math.inf
         self._since = math.nan
+        self._drift_since = math.nan
         self._memory = 1.0
 
     def _switch(self, rung: int) -> bool:
@@ -321,8 +324,9 @@ class StationSchedule:
         fast_ms = 0.0 if math.isnan(fast_ms) else fast_ms
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
-        if rung > 0 and distance > drift:
-            # A bias the slower rung cannot hold (an arc: a steady acceleration): up the
+        if self._above(t, rung > 0 and distance > drift):
+            # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
+            # lasted drift_time (a noise excursion of the slow filter does not last): up the
             # ladder, one rung per tick while the slow offset stays above the limit, which in
             # practice is straight back to the tracking gains (the slow filter needs about a
             # second to fall). Not a manoeuvre: the memory is left alone (a transient after
@@ -335,6 +339,15 @@ class StationSchedule:
             if self._held(t, distance <= 0.5 * drift, wait):
                 return self._switch(rung + 1)
         return False
+
+    def _above(self, t: float, above: bool) -> bool:
+        """Whether the slow offset has been above the drift limit for ``drift_time``."""
+        if not above:
+            self._drift_since = math.nan
+            return False
+        if math.isnan(self._drift_since):
+            self._drift_since = t
+        return t - self._drift_since >= self.drift_time
 
     def _noisy(self, noise: Callable[[float], float]) -> bool:
         """
@@ -410,13 +423,43 @@ def _ladder(upper: Gains, lower: Gains, steps: int, n_e: int, h0: float) -> list
     return out
 
 
+# The tracking design's lambda times the base's lag stays at most this: its poles at
+# 1.5 lambda (Sec. 3.2) then stay under 0.75 / base_time_constant.
+TRACK_LAG_PRODUCT = 0.5
+
+
+def track_margin(config: SupervisorConfig) -> float:
+    """
+    The tracking design's lambda: ``track_estimator_margin``, within what the base can follow
+    (docs/algorithm.md Sec. 11). At most ``unicycle_track_margin`` on a unicycle that steers a
+    point ahead of its tag (a tag within ``unicycle_lever`` of the axle): that heading tracking
+    follows a direction at a rate of about |u_0| / lever, and faster tracking gains turn its lag
+    into a limit cycle of tens of centimetres. At most :data:`TRACK_LAG_PRODUCT` /
+    ``base_time_constant`` on a base that lags: faster gains meet the lag (and an acceleration
+    limit) in the same way. Measured in docs/benchmarks.md Sec. 8. 0 (no tracking mode: the
+    fine mode alone) when that leaves no design faster than the fine gains and with a lambda
+    above the tracking lambda_0 (a lag of seconds).
+    """
+    margin = config.track_estimator_margin
+    if margin <= 0.0:
+        return 0.0
+    if config.base_type == 'unicycle' and abs(config.tag_offset[0]) < config.unicycle_lever:
+        margin = min(margin, config.unicycle_track_margin)
+    if config.base_time_constant > 0.0:
+        margin = min(margin, TRACK_LAG_PRODUCT / config.base_time_constant)
+    if margin <= max(config.fine_estimator_margin, config.track_convergence_rate):
+        return 0.0
+    return margin
+
+
 def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
     h0 = 1.0 / config.control_rate
     coarse = Gains(n_e, config.estimator_margin, config.convergence_rate, h0)
     fine = (Gains(n_e, config.fine_estimator_margin, config.fine_convergence_rate, h0)
             if config.fine_estimator_margin > 0.0 else None)
-    track = (Gains(n_e, config.track_estimator_margin, config.track_convergence_rate, h0)
-             if config.track_estimator_margin > 0.0 else None)
+    margin = track_margin(config)
+    track = (Gains(n_e, margin, config.track_convergence_rate, h0)
+             if margin > 0.0 else None)
     ladder: list[Gains] = []
     if fine is not None and track is not None:
         ladder = _ladder(track, fine, config.track_ladder_steps, n_e, h0)
@@ -429,7 +472,7 @@ def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
         config.fine_filter_time, config.track_enter_radius, config.track_exit_radius,
         config.track_hold_time, config.track_calm_time, config.manoeuvre_filter_time,
         config.manoeuvre_sigmas, config.manoeuvre_radius, ladder, config.track_drift_radius,
-        fine_ladder, config.fine_ladder_time, config.fine_noise_floor)
+        fine_ladder, config.fine_ladder_time, config.fine_noise_floor, config.track_drift_time)
 
 
 # Gain schedules by name: each builds itself from a configuration and the dimension of e.
@@ -444,10 +487,11 @@ def schedule_name(config: SupervisorConfig) -> str:
     """
     The schedule a configuration asks for.
 
-    ``station`` with tracking gains (``track_estimator_margin`` > 0), ``fine_mode`` with fine
-    gains only, ``fixed`` with neither (the paper).
+    ``station`` with tracking gains (``track_estimator_margin`` > 0, and a base that can follow
+    them: :func:`track_margin`), ``fine_mode`` with fine gains only, ``fixed`` with neither (the
+    paper).
     """
-    if config.track_estimator_margin > 0.0:
+    if track_margin(config) > 0.0:
         return 'station'
     return 'fine_mode' if config.fine_estimator_margin > 0.0 else 'fixed'
 

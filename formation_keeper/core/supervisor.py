@@ -59,7 +59,7 @@ from formation_keeper.core.links import LinkStats, RangeLinks
 from formation_keeper.core.monitor import Monitor
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.saturation import CommandLimiter
-from formation_keeper.core.schedule import schedule_for
+from formation_keeper.core.schedule import schedule_for, schedule_name
 from formation_keeper.core.switching import DwellTimeSwitching, SwitchEvent
 from formation_keeper.core.types import Command, Status, Verdict
 
@@ -122,12 +122,14 @@ class Supervisor:
         self.limiter = CommandLimiter(config.max_speed, config.saturation_guard_time,
                                       config.saturation_guard_factor, config.max_acceleration)
         self.drive = Drive(config)
-        # The acceleration member beside E (Sec. 10.2), None when off.
+        # The acceleration member beside E (Sec. 10.2), None when off; it takes charge only on
+        # the station schedule's rungs, so it runs only with the tracking mode (without it, the
+        # fine mode alone is the schedule before manoeuvring formations, to the bit).
         self.accel: AccelerationMember | None = None
         self.accel_selector = AccelerationSelector(config.accel_sigmas, config.accel_floor,
                                                    config.accel_hold_time,
                                                    config.accel_calm_time)
-        if config.accel_estimator_margin > 0.0:
+        if config.accel_estimator_margin > 0.0 and schedule_name(config) == 'station':
             self.accel = AccelerationMember(self.n_e, config.accel_estimator_margin,
                                             config.accel_filter_time)
         self.time_resets = 0
