@@ -59,7 +59,7 @@ from formation_keeper.core.links import LinkStats, RangeLinks
 from formation_keeper.core.monitor import Monitor
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.saturation import CommandLimiter
-from formation_keeper.core.schedule import schedule_for, schedule_name
+from formation_keeper.core.schedule import schedule_for, schedule_name, StationSchedule
 from formation_keeper.core.switching import DwellTimeSwitching, SwitchEvent
 from formation_keeper.core.types import Command, Status, Verdict
 
@@ -159,6 +159,8 @@ class Supervisor:
         if self.accel is not None:
             self.accel.reset()
         self.accel_selector.reset()
+        self._accel_noise_at = -math.inf
+        self._accel_density = math.nan
         if clear_counters:
             self.accel_selector.takeovers = 0
         self.monitor.lambda0 = self.schedule.gains.rate
@@ -466,7 +468,12 @@ class Supervisor:
         """Whether the acceleration member commands the next step, and how (Sec. 10.2)."""
         accel = self.accel
         assert accel is not None
-        density = 2.0 * self._offset_noise(1.0)
+        # The predicted noise changes with the links' noise estimates and Ĝ, slowly: evaluated
+        # every NOISE_PERIOD, as the station schedule's (it costs a covariance per call).
+        if not t - self._accel_noise_at < StationSchedule.NOISE_PERIOD:
+            self._accel_noise_at = t
+            self._accel_density = 2.0 * self._offset_noise(1.0)
+        density = self._accel_density
         selector = self.accel_selector
         was = selector.active
         selector.update(t, h, accel, accel.accel_variance(density),
