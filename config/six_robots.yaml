@@ -20,11 +20,11 @@
 # Placed in that order (a Henneberg-style chain): f2 and f3 range to robots that are still
 # converging, whose motion is not the formation's constant velocity until they are on station.
 #
-# With the default supervisors below the followers do not settle on this arc: the fine mode's
-# slow gains cannot follow it (steady RMS 0.4-0.8 m). Adding `track_estimator_margin: 2.5` (the
-# station schedule) to each supervisor section brings every follower under 30 cm within 30 s
-# and to 5-10 cm RMS; on a straight path (path_segments: []) the defaults bring every follower
-# under 5 cm within 45 s. Figures: docs/benchmarks.md Sec. 7.
+# With the default supervisors below (the station gain schedule and the acceleration member)
+# every follower is under 30 cm within 35 s on this arc and holds 5-10 cm RMS; the fine mode
+# alone (`track_estimator_margin: 0` in each supervisor section) cannot follow the arc (steady
+# RMS 0.4-0.8 m). On a straight path (path_segments: []) the defaults bring every follower
+# under 5 cm within 60 s on 6 of 8 seeds (f3 within 77 s). Figures: docs/benchmarks.md Sec. 9.
 
 /**/neighbor_sim:
   ros__parameters:

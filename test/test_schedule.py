@@ -245,9 +245,14 @@ def test_acceleration_member_holds_arcs() -> None:
 
 
 def test_arcs_need_the_acceleration_member() -> None:
-    """The same arc without it: the constant-velocity model's bias (docs/algorithm.md 10.1)."""
-    fig = _manoeuvre_run('arc', 0, accel_estimator_margin=0.0)
-    assert fig['steady_rms_m'] > 0.035, fig
+    """
+    The same arc without it: the constant-velocity model's bias (docs/algorithm.md 10.1) misses
+    the 3 cm target, and the member takes at least a fifth of it away (a third, measured).
+    """
+    without = _manoeuvre_run('arc', 0, accel_estimator_margin=0.0)
+    with_member = _manoeuvre_run('arc', 0)
+    assert without['steady_rms_m'] > 0.03, without
+    assert with_member['steady_rms_m'] < 0.8 * without['steady_rms_m'], (with_member, without)
 
 
 def test_station_schedule_on_stops_measured() -> None:
