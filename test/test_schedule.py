@@ -264,3 +264,69 @@ def test_station_schedule_on_stops_measured() -> None:
     """
     stops = _manoeuvre_run('stop_go', 0)
     assert stops['rms_after_first_m'] <= 0.13 and stops['peak_m'] <= 0.6, stops
+
+
+def test_the_links_sampling_caps_the_tracking_rung() -> None:
+    """
+    ``max_margin`` below the tracking lambda: the fastest rung within it plays the tracking
+    rung (the way in, a manoeuvre, a bias climb all stop there); without a cap, track.
+    """
+    s = _schedule()
+    t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
+    assert modes == ['track']
+    capped = _schedule()
+    t = 0.0
+    modes = []
+    for _ in range(int(round(1.0 / H))):
+        t += H
+        if capped.update(t, H, (0.5, 0.0), False, lambda tau: 1e-8, max_margin=0.5):
+            modes.append(capped.mode)
+    assert modes == ['ladder2'] and not capped.below_tracking     # lambda 0.4 <= 0.5
+    # Calm: down to fine; a manoeuvre goes back to ladder2, not to track.
+    for _ in range(int(round(40.0 / H))):
+        t += H
+        capped.update(t, H, (0.0, 0.0), False, lambda tau: 1e-8, max_margin=0.5)
+    assert capped.mode == 'fine' and capped.below_tracking
+    for _ in range(int(round(0.5 / H))):
+        t += H
+        capped.update(t, H, (0.15, 0.0), False, lambda tau: 1e-8, max_margin=0.5)
+    assert capped.mode == 'ladder2' and capped.manoeuvres == 1
+    # A link slows down while on the tracking rung: down to the rung it allows at once.
+    s.update(t, H, (0.5, 0.0), False, lambda tau: 1e-8, max_margin=1.0)
+    assert s.mode == 'ladder1'
+
+
+def test_a_one_hertz_link_keeps_the_station_schedule_off_its_fast_rungs() -> None:
+    """
+    One link at 1 Hz (the others 50 Hz, stale_timeout 1.5 s), headless: the tracking gains
+    would hold its range for a second, a lag they cannot take (without the cap the error
+    hovered at 0.5-5 m for a minute); with it the error falls under 30 cm within 60 s.
+    """
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.simulate import simulate
+    from formation_keeper.core.supervisor import Supervisor
+
+    def one_hertz(times: np.ndarray, links: np.ndarray, y: np.ndarray) -> np.ndarray:
+        y = y.copy()
+        kept = -math.inf
+        for i in range(len(times)):
+            if links[i] == 2:
+                if times[i] - kept >= 1.0:
+                    kept = times[i]
+                else:
+                    y[i] = np.nan
+        return y
+
+    f = ScenarioFile.load('config/default.yaml', {'supervisor': {'stale_timeout': 1.5}})
+    modes = []
+
+    class Recorded(Supervisor):
+        def update(self, t: float, ranges: np.ndarray | None = None) -> object:
+            out = super().update(t, ranges)
+            modes.append(self.gain_mode)
+            return out
+
+    sup = Recorded(f.supervisor)
+    res = simulate(f.scenario, f.supervisor, 60.0, seed=1, controller=sup, range_hook=one_hertz)
+    assert 'track' not in modes and 'ladder1' not in modes and 'ladder2' not in modes
+    assert float(np.max(res.range_error[res.t > 55.0])) < 0.3, res.range_error[-1]

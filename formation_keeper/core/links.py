@@ -179,6 +179,11 @@ class RangeLinks:
             total += g.period
         return total / len(self.gates)
 
+    def slowest_period(self) -> float:
+        """The longest of the links' sample periods (s; NaN until every gate has one)."""
+        periods = [g.period for g in self.gates]
+        return max(periods) if all(p > 0.0 for p in periods) else math.nan
+
     def error(self) -> FloatArray:
         """
         ``e`` of eq. 7 from the held ranges: ``y_i^2 - d_i^2``, differenced for n >= 3.

@@ -61,8 +61,12 @@ class GainSchedule(Protocol):
         return whether the gains changed.
         """
 
+    @property
+    def below_tracking(self) -> bool:
+        """On station below the tracking gains (where the acceleration member may command)."""
+
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
-               noise: Callable[[float], float]) -> bool:
+               noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
         """
         Advance by one step ``h`` ending at ``t``; return whether the gains changed.
 
@@ -73,6 +77,7 @@ class GainSchedule(Protocol):
         ``offset`` is ``Ĝ^+ e``, the estimate of agent 0's offset from its target (eq. 13:
         ``e = G x̄_0`` without errors). ``saturated`` is the saturation flag of the tick before
         this one (the supervisor's, as it stood when the step began), not of this step.
+        ``max_margin`` is the largest lambda the links' sampling allows (the supervisor's).
         """
 
 
@@ -111,8 +116,13 @@ class FixedGains:
         """Nothing to restart."""
         return False
 
+    @property
+    def below_tracking(self) -> bool:
+        """There are no tracking gains."""
+        return False
+
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
-               noise: Callable[[float], float]) -> bool:
+               noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
         """Never changes the gains."""
         return False
 
@@ -246,6 +256,7 @@ class StationSchedule:
         self._since = math.nan
         self._drift_since = math.nan
         self._memory = 1.0
+        self._top = 0
 
     def _switch(self, rung: int) -> bool:
         self._rung = rung
@@ -261,7 +272,19 @@ class StationSchedule:
         are kept. Return whether the gains changed.
         """
         top = max((i for i, g in enumerate(self._rungs) if g.margin >= margin), default=-1)
+        if self.track is not None:
+            top = max(top, self._top)
         return self._switch(top) if self._rung > top else False
+
+    @property
+    def below_tracking(self) -> bool:
+        """
+        On station below the (effective) tracking rung: where the acceleration member may take
+        charge.
+        """
+        if self.track is None:
+            return self._rung >= 0
+        return self._rung > self._top
 
     def _held(self, t: float, inside: bool, duration: float) -> bool:
         """Whether ``inside`` has held for ``duration`` (the timer restarts when it fails)."""
@@ -273,7 +296,7 @@ class StationSchedule:
         return t - self._since >= duration
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
-               noise: Callable[[float], float]) -> bool:
+               noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
         """Low-pass the offset estimate and apply the rules of the class docstring."""
         ex, ey = offset
         if math.isnan(self._offset[0]):
@@ -288,20 +311,30 @@ class StationSchedule:
             self._fast = (fx + a * (ex - fx), fy + a * (ey - fy))
         distance = math.hypot(*self._offset)
         rung = self._rung
+        if self.track is not None:
+            # The fastest rung the links' sampling allows plays the tracking rung (``max_margin``:
+            # a link sampled every T s holds its range for T s, a lag the fast designs cannot
+            # take; docs/algorithm.md Sec. 10.1).
+            last = len(self._rungs) - 1
+            self._top = next((i for i, g in enumerate(self._rungs) if g.margin <= max_margin),
+                             last)
+            if 0 <= rung < self._top:
+                return self._switch(self._top)
+        top = self._top
         if rung < 0:
             if self.track is not None:
                 if self._held(t, distance <= self.track_enter_radius and not saturated,
                               self.track_hold_time):
-                    return self._switch(0)
+                    return self._switch(top)
             elif self._held(t, distance <= self.enter_radius and not saturated,
                             self.hold_time) and self._noisy(noise):
                 return self._switch(0)
             return False
-        if self.track is not None and rung == 0:
+        if self.track is not None and rung == top:
             if distance > self.track_exit_radius:
                 return self._switch(-1)
         elif distance > self.exit_radius:
-            return self._switch(0 if self.track is not None else -1)
+            return self._switch(top if self.track is not None else -1)
         if self.track is None:
             # The fine mode: down its ladder when calm; nothing else to decide (or to pay).
             if rung < len(self._rungs) - 1 and self._held(t, distance <= self.enter_radius,
@@ -314,17 +347,17 @@ class StationSchedule:
             self._noise_at = t
             self._predicted = noise(self.manoeuvre_filter_time)
         manoeuvre = self._manoeuvre(h)
-        if rung > 0 and manoeuvre:
+        if rung > top and manoeuvre:
             self.manoeuvres += 1
             self._memory = min(self._memory * self.MEMORY_GAIN, self.MEMORY_MAX)
-            return self._switch(0)
+            return self._switch(top)
         # The slow offset's noise: the fast one's, averaged over filter_time instead of
         # manoeuvre_filter_time (white noise), times the same number of sigmas.
         fast_ms = self.noise
         fast_ms = 0.0 if math.isnan(fast_ms) else fast_ms
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
-        if self._above(t, rung > 0 and distance > drift):
+        if self._above(t, rung > top and distance > drift):
             # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
             # lasted drift_time (a noise excursion of the slow filter does not last): up the
             # ladder, one rung per tick while the slow offset stays above the limit, which in
@@ -425,6 +458,9 @@ def _ladder(upper: Gains, lower: Gains, steps: int, n_e: int, h0: float) -> list
 
 # The tracking design's lambda times the base's lag stays at most this: its poles at
 # 1.5 lambda (Sec. 3.2) then stay under 0.75 / base_time_constant.
+# The same bound holds for the slowest link's sample period T: the station schedule uses no
+# rung faster than TRACK_LAG_PRODUCT / T (a held range is a lag; measured with a 1 Hz link,
+# where 0.6 / T, the next rung up, did not converge).
 TRACK_LAG_PRODUCT = 0.5
 
 

@@ -59,7 +59,12 @@ from formation_keeper.core.links import LinkStats, RangeLinks
 from formation_keeper.core.monitor import Monitor
 from formation_keeper.core.parameter_set import ParameterSet
 from formation_keeper.core.saturation import CommandLimiter
-from formation_keeper.core.schedule import schedule_for, schedule_name, StationSchedule
+from formation_keeper.core.schedule import (
+    schedule_for,
+    schedule_name,
+    StationSchedule,
+    TRACK_LAG_PRODUCT,
+)
 from formation_keeper.core.switching import DwellTimeSwitching, SwitchEvent
 from formation_keeper.core.types import Command, Status, Verdict
 
@@ -452,7 +457,8 @@ class Supervisor:
         schedule = self.schedule
         if h > 0.0 and schedule.wants_offset:
             ex, ey = (self.logic.g_pinv @ self._e).tolist()
-            if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise):
+            if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise,
+                               self._sampling_margin()):
                 self.monitor.lambda0 = schedule.gains.rate
         if h > 0.0 and self.accel is not None:
             self._select_accel(t, h)
@@ -477,7 +483,8 @@ class Supervisor:
         selector = self.accel_selector
         was = selector.active
         selector.update(t, h, accel, accel.accel_variance(density),
-                        self.schedule.mode not in ('coarse', 'track'))
+                        self.schedule.below_tracking
+                        and accel.margin <= self._sampling_margin())
         if was and not selector.active and \
                 self.schedule.restart_ladder(accel.margin):
             # E takes over with the member's velocity estimate, as noisy as the member's
@@ -528,6 +535,16 @@ class Supervisor:
         self.schedule.gains.estimator.shift_readout(self._z1, self._e - e_before)
         if self.accel is not None:
             self.accel.shift_readout(self._e - e_before)
+
+    def _sampling_margin(self) -> float:
+        """
+        The largest lambda the links' sampling allows a design of the station schedule (and the
+        acceleration member): :data:`~formation_keeper.core.schedule.TRACK_LAG_PRODUCT`
+        over the slowest link's sample period; a link sampled every T s holds its range for T
+        s, a lag (docs/algorithm.md Sec. 10.1). Infinite until every link has a period.
+        """
+        period = self.intake.slowest_period()
+        return TRACK_LAG_PRODUCT / period if period > 0.0 else math.inf
 
     def _offset_noise(self, tau: float) -> float:
         """
