@@ -109,18 +109,31 @@ class Spinner:
         self.spin_until(lambda: False, seconds)
 
     def call_service(self, node: Any, srv_type: Any, name: str, request: Any,
-                     timeout: float) -> Any:
+                     timeout: float, resend: float | None = None) -> Any:
         """
         Call service ``name`` from ``node`` once it is there and return its response.
 
-        Fails after ``timeout`` s, for the service to appear and again for the answer.
+        Fails after ``timeout`` s, for the service to appear and again for the answer. With
+        ``resend`` (only for a request that may be repeated, such as a query), the request is
+        sent again every ``resend`` s until an answer comes: a client can see the service
+        ready while the server has not yet matched the client's response reader, and the one
+        answer is then lost (a fresh-clone CI run waited 45 s for ``get_state``).
         """
         client = node.create_client(srv_type, name)
         try:
             assert self.spin_until(client.service_is_ready, timeout), f'no service {name}'
-            future = client.call_async(request)
-            assert self.spin_until(future.done, timeout), f'{name} did not answer'
-            return future.result()
+            end = time.monotonic() + timeout
+            futures = [client.call_async(request)]
+            while time.monotonic() < end:
+                step = end - time.monotonic() if resend is None else min(
+                    resend, end - time.monotonic())
+                if self.spin_until(lambda: any(f.done() for f in futures), step):
+                    break
+                if resend is not None:
+                    futures.append(client.call_async(request))
+            done = [f for f in futures if f.done()]
+            assert done, f'{name} did not answer'
+            return done[0].result()
         finally:
             node.destroy_client(client)
 

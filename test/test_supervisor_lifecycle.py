@@ -81,12 +81,13 @@ class Manager(Spinner):
             msg.header.stamp = stamp
             pub.publish(msg)
 
-    def _call(self, srv_type: Any, name: str, request: Any) -> Any:
-        return self.call_service(self.node, srv_type, name, request, TIMEOUT)
+    def _call(self, srv_type: Any, name: str, request: Any, resend: float | None = None) -> Any:
+        return self.call_service(self.node, srv_type, name, request, TIMEOUT, resend)
 
     def state(self) -> int:
-        """The node's primary state id (``~/get_state``)."""
-        return self._call(GetState, 'supervisor/get_state', GetState.Request()).current_state.id
+        """The node's primary state id (``~/get_state``; a query, so sent again if unanswered)."""
+        return self._call(GetState, 'supervisor/get_state', GetState.Request(),
+                          resend=5.0).current_state.id
 
     def change(self, transition: int) -> bool:
         """Request a transition (``~/change_state``); return whether it succeeded."""
