@@ -52,7 +52,12 @@ if str(ROOT) not in sys.path:
 import numpy as np  # noqa: E402
 
 from formation_keeper.core.types import Status  # noqa: E402
-from formation_keeper.launcher import child_environment, node_command, pick_domain_from  # noqa: E402
+from formation_keeper.launcher import (  # noqa: E402
+    child_environment,
+    node_command,
+    pick_domain_from,
+    proc_cpu_seconds,
+)
 
 CONFIG = ROOT / 'config' / 'default.yaml'
 NAMES = ('n1', 'n2', 'n3')
@@ -65,13 +70,6 @@ STEP = 1e-5
 CYCLE = 5000
 WARM_UP = 2.0
 STARTUP_TIMEOUT = 30.0
-
-
-def _proc_cpu_seconds(pid: int) -> float:
-    """``utime + stime`` of ``pid`` in seconds (fields 14 and 15 of /proc/<pid>/stat)."""
-    with open(f'/proc/{pid}/stat') as f:
-        fields = f.read().rsplit(')', 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf('SC_CLK_TCK')
 
 
 def run_echo() -> int:
@@ -215,12 +213,12 @@ def measure(duration: float, domain: int, params: list[str] | None = None) -> di
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
         measuring[0] = True
-        cpu0 = {p.pid: _proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
+        cpu0 = {p.pid: proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
         wall0 = time.monotonic()
         end = wall0 + duration
         while time.monotonic() < end:
             executor.spin_once(timeout_sec=0.01)
-        cpu1 = {p.pid: _proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
+        cpu1 = {p.pid: proc_cpu_seconds(p.pid) for p in (supervisor, echo)}
         wall = time.monotonic() - wall0
         measuring[0] = False
         for _ in range(20):                        # collect what is in flight
