@@ -111,9 +111,7 @@ class _SimFollower:
         self.noise: NoiseModel = noise_model(f.truth)
         self.rng = np.random.default_rng(seed if k == 0 else [seed, 1, k])
         self.odom_rng = np.random.default_rng([seed, 105] if k == 0 else [seed, 105, k])
-        self.period = 1.0 / f.truth.range_rate
-        self.phases = self.rng.random(len(self.links)) * self.period
-        self.next_index = np.zeros(len(self.links), dtype=np.int64)
+        self.samples = sim.SampleSchedule(len(self.links), 1.0 / f.truth.range_rate, self.rng)
         self.variance = f.truth.noise_std ** 2
         self.command: Twist3 = ZERO
         self.expiry = -math.inf
@@ -136,25 +134,6 @@ class _SimFollower:
                 body.advance(self.expiry, self.command)
             self.command = ZERO
         body.advance(t, self.command)
-
-    def due(self, t: float) -> tuple[list[float], list[int], int]:
-        """Times and links of the samples due up to ``t``, and how many were too old."""
-        times: list[float] = []
-        links: list[int] = []
-        dropped = 0
-        oldest = t - sim.MAX_CATCH_UP
-        for link in range(len(self.links)):
-            while True:
-                ts = float(self.phases[link] + self.next_index[link] * self.period)
-                if ts > t:
-                    break
-                self.next_index[link] += 1
-                if ts < oldest:
-                    dropped += 1
-                    continue
-                times.append(ts)
-                links.append(link)
-        return times, links, dropped
 
 
 class FormationSimNode(Node):
@@ -253,7 +232,7 @@ class FormationSimNode(Node):
         owners: list[int] = []
         links: list[int] = []
         for k, f in enumerate(self.followers):
-            ts, ls, dropped = f.due(t)
+            ts, ls, dropped = f.samples.due(t)
             self.samples_dropped += dropped
             times += ts
             links += ls

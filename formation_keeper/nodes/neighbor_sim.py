@@ -72,10 +72,10 @@ from formation_keeper.nodes.sim_clock import (
     COMMAND_QOS,
     COMMAND_TIMEOUT,
     Every,
-    MAX_CATCH_UP,
     odometry,
     POSE_RATE,
     RANGE_FRAME,
+    SampleSchedule,
     SimClock,
 )
 
@@ -113,9 +113,7 @@ class NeighborSimNode(Node):
         self.rng = np.random.default_rng(cfg.seed)
         self.odom_rng = np.random.default_rng([cfg.seed, 105])
         self.odom_period = 1.0 / float(values['odom_rate'])
-        self.period = 1.0 / cfg.range_rate
-        self.phases = self.rng.random(cfg.n) * self.period
-        self.next_index = np.zeros(cfg.n, dtype=np.int64)
+        self.samples = SampleSchedule(cfg.n, 1.0 / cfg.range_rate, self.rng)
         self.variance = cfg.noise_std ** 2
         self.command = (0.0, 0.0, 0.0)
         self.command_expiry = -math.inf
@@ -217,20 +215,8 @@ class NeighborSimNode(Node):
 
     def _due_samples(self, t: float) -> tuple[FloatArray, NDArray[np.int64]]:
         """Times and links of the samples due in ``(truth.t, t]``, in time order."""
-        all_times: list[float] = []
-        all_links: list[int] = []
-        oldest = t - MAX_CATCH_UP
-        for link in range(self.config.n):
-            while True:
-                ts = self.phases[link] + self.next_index[link] * self.period
-                if ts > t:
-                    break
-                self.next_index[link] += 1
-                if ts < oldest:
-                    self.samples_dropped += 1
-                    continue
-                all_times.append(ts)
-                all_links.append(link)
+        all_times, all_links, dropped = self.samples.due(t)
+        self.samples_dropped += dropped
         order = np.argsort(np.array(all_times), kind='stable')
         return (np.array(all_times, dtype=float)[order],
                 np.array(all_links, dtype=np.int64)[order])

@@ -95,6 +95,38 @@ class SimClock:
         return own, t
 
 
+class SampleSchedule:
+    """
+    When each link's range samples fall due: every ``period`` s from a random phase per link,
+    drawn from ``rng`` at construction; samples due longer than :data:`MAX_CATCH_UP` before
+    the time asked for are dropped and counted, not sent in a burst.
+    """
+
+    def __init__(self, links: int, period: float, rng: np.random.Generator) -> None:
+        self.period = period
+        self.phases = rng.random(links) * period
+        self.next_index = np.zeros(links, dtype=np.int64)
+
+    def due(self, t: float) -> tuple[list[float], list[int], int]:
+        """Times and links of the samples due up to ``t`` (link by link), and how many dropped."""
+        times: list[float] = []
+        links: list[int] = []
+        dropped = 0
+        oldest = t - MAX_CATCH_UP
+        for link in range(len(self.phases)):
+            while True:
+                ts = float(self.phases[link] + self.next_index[link] * self.period)
+                if ts > t:
+                    break
+                self.next_index[link] += 1
+                if ts < oldest:
+                    dropped += 1
+                    continue
+                times.append(ts)
+                links.append(link)
+        return times, links, dropped
+
+
 class Every:
     """A rate on the node's own clock: :meth:`due` once per ``period`` (no bursts)."""
 
