@@ -246,19 +246,33 @@ def _yaml_float(value: float) -> str:
     return repr(float(value))
 
 
+def _time_arguments(time_scale: float) -> tuple[list[str], list[str]]:
+    """
+    ``(for the nodes that follow /clock, for the simulator that publishes it)``: nothing at
+    ``time_scale`` 1 (every node on the wall clock).
+    """
+    if time_scale == 1.0:
+        return [], []
+    return (['-p', 'use_sim_time:=true'],
+            ['-p', 'publish_clock:=true', '-p', f'time_scale:={_yaml_float(time_scale)}'])
+
+
+def _recorder_arguments(config_path: Path, bag_path: Path, time_scale: float) -> list[str]:
+    """The recorder's ``--ros-args``: the file, the bag, and sim time when it is scaled."""
+    return (['--ros-args', '--params-file', str(config_path), '-p', f'bag_path:={bag_path}']
+            + _time_arguments(time_scale)[0])
+
+
 def node_arguments(config_path: Path, desired: Sequence[float], time_scale: float,
                    bag_path: Path | None) -> dict[str, list[str]]:
     """``--ros-args`` of each node, by executable name (recorder only if ``bag_path``)."""
-    sim_time = time_scale != 1.0
     base = ['--ros-args', '--params-file', str(config_path)]
-    use_sim_time = ['-p', 'use_sim_time:=true'] if sim_time else []
+    use_sim_time, publish_clock = _time_arguments(time_scale)
     distances = '[' + ', '.join(_yaml_float(d) for d in desired) + ']'
-    sim = base + ['-p', f'desired_distances:={distances}']
-    if sim_time:
-        sim += ['-p', 'publish_clock:=true', '-p', f'time_scale:={_yaml_float(time_scale)}']
-    out = {'neighbor_sim': sim, 'supervisor': base + use_sim_time}
+    out = {'neighbor_sim': base + ['-p', f'desired_distances:={distances}'] + publish_clock,
+           'supervisor': base + use_sim_time}
     if bag_path is not None:
-        out['recorder'] = base + ['-p', f'bag_path:={bag_path}'] + use_sim_time
+        out['recorder'] = _recorder_arguments(config_path, bag_path, time_scale)
     return out
 
 
@@ -308,16 +322,13 @@ def formation_plan(config_path: Path, formation: Formation, time_scale: float,
     ``supervisor`` per follower in its namespace (``--params-file CONFIG -r __ns:=/<f>``: the
     node ``/<f>/supervisor`` takes exactly its own section) and (``bag_path``) the recorder.
     """
-    sim_time = time_scale != 1.0
     base = ['--ros-args', '--params-file', str(config_path)]
-    use_sim_time = ['-p', 'use_sim_time:=true'] if sim_time else []
-    sim = ['--ros-args', '-p', f'formation_file:={config_path}']
-    if sim_time:
-        sim += ['-p', 'publish_clock:=true', '-p', f'time_scale:={_yaml_float(time_scale)}']
+    use_sim_time, publish_clock = _time_arguments(time_scale)
+    sim = ['--ros-args', '-p', f'formation_file:={config_path}'] + publish_clock
     children = []
     if bag_path is not None:
         children.append(ChildSpec('recorder', 'recorder', tuple(
-            base + ['-p', f'bag_path:={bag_path}'] + use_sim_time), 'recorder'))
+            _recorder_arguments(config_path, bag_path, time_scale)), 'recorder'))
     children.append(ChildSpec('formation_sim', 'formation_sim', tuple(sim), 'simulator'))
     names = formation.follower_names
     for k in formation.order:      # placement order: a follower's neighbours start first
