@@ -127,6 +127,26 @@ class FixedGains:
         return False
 
 
+class _Hold:
+    """A condition's timer: how long it has held without interruption."""
+
+    def __init__(self) -> None:
+        self.since = math.nan
+
+    def clear(self) -> None:
+        """Forget the start (the next true condition starts the timer again)."""
+        self.since = math.nan
+
+    def held(self, t: float, condition: bool, duration: float) -> bool:
+        """Whether ``condition`` has held for ``duration`` at ``t`` (restarts when it fails)."""
+        if not condition:
+            self.since = math.nan
+            return False
+        if math.isnan(self.since):
+            self.since = t
+        return t - self.since >= duration
+
+
 class StationSchedule:
     """
     The paper's gains on the way in; on station, fine gains while calm, tracking gains while not.
@@ -253,15 +273,15 @@ class StationSchedule:
         self._fast_ms = math.nan
         self._predicted = math.nan
         self._noise_at = -math.inf
-        self._since = math.nan
-        self._drift_since = math.nan
+        self._calm = _Hold()          # the rule being waited for on this rung
+        self._drift = _Hold()         # the slow offset above the drift limit
         self._memory = 1.0
         self._top = 0
 
     def _switch(self, rung: int) -> bool:
         self._rung = rung
         self._gains = self.coarse if rung < 0 else self._rungs[rung]
-        self._since = math.nan
+        self._calm.clear()
         self._changes += 1
         return True
 
@@ -288,12 +308,7 @@ class StationSchedule:
 
     def _held(self, t: float, inside: bool, duration: float) -> bool:
         """Whether ``inside`` has held for ``duration`` (the timer restarts when it fails)."""
-        if not inside:
-            self._since = math.nan
-            return False
-        if math.isnan(self._since):
-            self._since = t
-        return t - self._since >= duration
+        return self._calm.held(t, inside, duration)
 
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
                noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
@@ -311,11 +326,11 @@ class StationSchedule:
             self._fast = (fx + a * (ex - fx), fy + a * (ey - fy))
         distance = math.hypot(*self._offset)
         rung = self._rung
+        last = len(self._rungs) - 1
         if self.track is not None:
             # The fastest rung the links' sampling allows plays the tracking rung (``max_margin``:
             # a link sampled every T s holds its range for T s, a lag the fast designs cannot
             # take; docs/algorithm.md Sec. 10.1).
-            last = len(self._rungs) - 1
             self._top = next((i for i, g in enumerate(self._rungs) if g.margin <= max_margin),
                              last)
             if 0 <= rung < self._top:
@@ -337,9 +352,8 @@ class StationSchedule:
             return self._switch(top if self.track is not None else -1)
         if self.track is None:
             # The fine mode: down its ladder when calm; nothing else to decide (or to pay).
-            if rung < len(self._rungs) - 1 and self._held(t, distance <= self.enter_radius,
-                                                          self.fine_ladder_time) \
-                    and self._noisy(noise):
+            if rung < last and self._held(t, distance <= self.enter_radius,
+                                          self.fine_ladder_time) and self._noisy(noise):
                 return self._switch(rung + 1)
             return False
         self._memory = 1.0 + (self._memory - 1.0) * math.exp(-h / self.MEMORY_TIME)
@@ -357,7 +371,7 @@ class StationSchedule:
         fast_ms = 0.0 if math.isnan(fast_ms) else fast_ms
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
-        if self._above(t, rung > top and distance > drift):
+        if self._drift.held(t, rung > top and distance > drift, self.drift_time):
             # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
             # lasted drift_time (a noise excursion of the slow filter does not last): up the
             # ladder, one rung per tick while the slow offset stays above the limit, which in
@@ -365,22 +379,12 @@ class StationSchedule:
             # second to fall). Not a manoeuvre: the memory is left alone (a transient after
             # coming down would otherwise keep the fine gains away for minutes).
             return self._switch(rung - 1)
-        last = len(self._rungs) - 1
         if rung < last:
             wait = (self.calm_time * self._memory * self._rungs[0].margin
                     / self._rungs[rung].margin)
             if self._held(t, distance <= 0.5 * drift, wait):
                 return self._switch(rung + 1)
         return False
-
-    def _above(self, t: float, above: bool) -> bool:
-        """Whether the slow offset has been above the drift limit for ``drift_time``."""
-        if not above:
-            self._drift_since = math.nan
-            return False
-        if math.isnan(self._drift_since):
-            self._drift_since = t
-        return t - self._drift_since >= self.drift_time
 
     def _noisy(self, noise: Callable[[float], float]) -> bool:
         """
