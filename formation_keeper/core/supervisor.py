@@ -457,11 +457,11 @@ class Supervisor:
         schedule = self.schedule
         if h > 0.0 and schedule.wants_offset:
             ex, ey = (self.logic.g_pinv @ self._e).tolist()
-            if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise,
-                               self._sampling_margin()):
+            margin = self._sampling_margin()
+            if schedule.update(t, h, (ex, ey), self._saturated, self._offset_noise, margin):
                 self.monitor.lambda0 = schedule.gains.rate
-        if h > 0.0 and self.accel is not None:
-            self._select_accel(t, h)
+            if self.accel is not None:      # only with the station schedule, which wants it
+                self._select_accel(t, h, margin)
         self._t_prev = t
         self._saturated = saturated
         self._status = Status.OK
@@ -470,8 +470,11 @@ class Supervisor:
                        saturated=saturated,
                        twist=None if self.drive.ideal else self._twist)
 
-    def _select_accel(self, t: float, h: float) -> None:
-        """Whether the acceleration member commands the next step, and how (Sec. 10.2)."""
+    def _select_accel(self, t: float, h: float, max_margin: float) -> None:
+        """
+        Whether the acceleration member commands the next step, and how (Sec. 10.2);
+        ``max_margin`` is the links' bound on a design's lambda (:meth:`_sampling_margin`).
+        """
         accel = self.accel
         assert accel is not None
         # The predicted noise changes with the links' noise estimates and Ĝ, slowly: evaluated
@@ -483,8 +486,7 @@ class Supervisor:
         selector = self.accel_selector
         was = selector.active
         selector.update(t, h, accel, accel.accel_variance(density),
-                        self.schedule.below_tracking
-                        and accel.margin <= self._sampling_margin())
+                        self.schedule.below_tracking and accel.margin <= max_margin)
         if was and not selector.active and \
                 self.schedule.restart_ladder(accel.margin):
             # E takes over with the member's velocity estimate, as noisy as the member's
