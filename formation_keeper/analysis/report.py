@@ -25,7 +25,7 @@ from formation_keeper.analysis.replay import _topic, replay, ReplayResult, super
 from formation_keeper.core.config import SUPERVISOR_PARAMETERS, SupervisorConfig
 from formation_keeper.core.errors import FormationKeeperError
 from formation_keeper.core.formation_sim import formation_metrics
-from formation_keeper.core.geometry import circle_intersection, least_squares_target
+from formation_keeper.core.geometry import desired_place
 from formation_keeper.core.metrics import DEFAULT_THRESHOLD, run_metrics
 from formation_keeper.core.types import Verdict
 
@@ -195,15 +195,6 @@ class _Named:
     name: str
 
 
-def _target(places: FloatArray, cfg: SupervisorConfig) -> FloatArray:
-    """The point at the follower's desired distances from its neighbours' ``places``."""
-    desired = np.array(cfg.desired_distances)
-    if len(places) == 2:
-        return circle_intersection(places[0], places[1], float(desired[0]), float(desired[1]),
-                                   cfg.target_side)
-    return least_squares_target(places, desired)
-
-
 def analyze_formation(reader: Any, bag: str | Path, out: str | Path, namespaces: list[str],
                       params_file: str | Path | None = None,
                       threshold: float = DEFAULT_THRESHOLD) -> dict[str, Any]:
@@ -267,7 +258,8 @@ def analyze_formation(reader: Any, bag: str | Path, out: str | Path, namespaces:
         metrics = run_metrics(t - t[0], err[:, k], len(rep.switch_times) if rep else 0,
                               rep.summary['gated'] if rep else 0, in_set, threshold)
         try:
-            targets[-1, k] = _target(nbrs[-1], cfg)
+            targets[-1, k] = desired_place(nbrs[-1], np.array(cfg.desired_distances),
+                                           cfg.target_side)
             metrics['final_target_distance_m'] = float(np.linalg.norm(where[ns][-1]
                                                                       - targets[-1, k]))
         except FormationKeeperError:

@@ -28,8 +28,8 @@ move rigidly (eq. 1 fails for them); once it is on station they do.
 
 **The shape** of a formation is where every agent belongs at t = 0: the leaders' positions, and
 each follower's *target* in placement order, from its desired distances to its neighbours'
-places in the shape (the least-squares point of eq. 5 for three or more neighbours,
-``geometry.least_squares_target``; for two, the circle intersection on ``target_side``, eq. 17,
+places in the shape (``geometry.desired_place``: the least-squares point of eq. 5 for three or
+more neighbours; for two, the circle intersection on ``target_side``, eq. 17,
 docs/algorithm.md Sec. 7). A follower's targets are formation-fixed points: they move with the
 leaders along the path (eq. 6).
 
@@ -73,7 +73,7 @@ from formation_keeper.core.config import (
 )
 from formation_keeper.core.design import parameter_set_for
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
-from formation_keeper.core.geometry import circle_intersection, least_squares_target
+from formation_keeper.core.geometry import desired_place
 
 FloatArray = NDArray[np.float64]
 
@@ -339,14 +339,11 @@ def formation_shape(leaders: ScenarioConfig, followers: Sequence[Follower],
                      'translation: {name} is {value:.4g} m off after the best fit, more than '
                      'geometry_tolerance ({tol} m); a mirror image does not fit')
         desired = np.array(sup.desired_distances)
-        if len(places) == 2:
-            try:
-                target = circle_intersection(places[0], places[1], float(desired[0]),
-                                             float(desired[1]), sup.target_side)
-            except ConfigError as exc:
-                raise _qualified(f.name, exc) from None
-        else:
-            target = least_squares_target(places, desired)
+        try:
+            target = desired_place(places, desired, sup.target_side)
+        except ConfigError as exc:     # two neighbours whose circles do not meet
+            raise _qualified(f.name, exc) from None
+        if len(places) > 2:
             residual = np.abs(np.linalg.norm(places - target[None, :], axis=1) - desired)
             _check_worst(f, 'desired_distances', residual, tol,
                          'inconsistent with the shape: no point is at these distances from '

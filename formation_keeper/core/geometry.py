@@ -163,6 +163,19 @@ def least_squares_target(neighbors: FloatArray, desired: FloatArray,
     return p
 
 
+def desired_place(neighbors: FloatArray, desired: FloatArray, target_side: int = 1) -> FloatArray:
+    """
+    The point at the ``desired`` distances from ``neighbors``: for two, the circles'
+    intersection on ``target_side`` (:func:`circle_intersection`, a :class:`ConfigError` if
+    they do not meet; eq. 17); for three or more, :func:`least_squares_target` (eq. 5).
+    """
+    x = np.asarray(neighbors, dtype=float)
+    d = np.asarray(desired, dtype=float)
+    if x.shape[0] == 2:
+        return circle_intersection(x[0], x[1], float(d[0]), float(d[1]), target_side)
+    return least_squares_target(x, d)
+
+
 def nominal_geometry(neighbors: FloatArray, desired: FloatArray,
                      target_side: int = 1) -> NominalGeometry:
     """
