@@ -64,6 +64,8 @@ DIAGNOSTICS_PERIOD = 1.0
 # machine (s); the measured figure is printed and quoted in docs/reliability.md.
 SLACK = 0.3
 CONVERGED = 0.1              # m, truth range error
+PRE_FAULT_WINDOW = 15.0      # s of station keeping that set a fault's pre-fault level,
+PRE_FAULT_SETTLE = 5.0       # from this long after convergence
 STARTUP_TIMEOUT = 30.0
 CONVERGE_TIMEOUT = 60.0
 STALE_CODE = Status.STALE.code
@@ -420,8 +422,14 @@ class TestRangeFaults:
         """
         mon, sup = stack
         assert mon.proxy is not None
+        # The pre-fault level over PRE_FAULT_WINDOW s of station keeping, from PRE_FAULT_SETTLE
+        # s after the stack is back under CONVERGED (between two tests the proxy does not
+        # forward, and the stack resumes from a short stale spell): the steady error wanders on
+        # a time scale of tens of seconds (0.1-3 cm), and a 3 s window drew a level the error
+        # comes back to only when it wanders as low again (docs/reliability.md).
         mon.wait_converged()
-        pre = mon.error_since(time.monotonic() - 3.0)
+        mon.spin_for(PRE_FAULT_SETTLE + PRE_FAULT_WINDOW)
+        pre = mon.error_since(time.monotonic() - PRE_FAULT_WINDOW)
         pre_level = max(float(np.mean(pre)) * 1.5, float(max(pre)))
         assert any(c[1] or c[2] for c in mon.commands[-20:])
         fault = mon.proxy.fault_now('drop', 5.0, links='n2')
@@ -469,7 +477,8 @@ class TestRangeFaults:
                             CONVERGE_TIMEOUT)
         recovery = time.monotonic() - 1.0 - back
         _report(f'lost link: peak truth error {peak:.3f} m; back to the pre-fault level '
-                f'{pre_level:.3f} m {recovery:.1f} s after n2 returned')
+                f'{pre_level:.3f} m (error over the {PRE_FAULT_WINDOW:g} s before: mean '
+                f'{np.mean(pre):.3f} m, max {max(pre):.3f} m) {recovery:.1f} s after n2 returned')
         assert ok, f'not back to {pre_level:.3f} m'
         assert sup.popen.poll() is None, 'the supervisor restarted or died'
         assert 'resuming' in sup.output()

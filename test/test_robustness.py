@@ -225,6 +225,63 @@ def test_recovery_after_a_lost_link_does_not_overshoot() -> None:
     assert back - 45.0 < 12.0, back
 
 
+def test_an_outage_is_not_a_manoeuvre() -> None:
+    """
+    After n2's 5 s outage the station schedule closes the jump on its tracking gains without
+    counting a manoeuvre or lengthening its memory, and is back on the fine gains soon after.
+
+    Before, the jump counted as a manoeuvre once per tick while the links' sampling bound
+    climbed back from the 5 s gap (three ticks: memory 64), and the fine gains came back only
+    after more than a minute (a fresh-clone run of ``test_lost_link`` took 59 s).
+    """
+    def silence(times: np.ndarray, links: np.ndarray, off: np.ndarray) -> np.ndarray:
+        off = off.copy()
+        off[(links == 1) & (times > 40.0) & (times < 45.0)] = np.nan
+        return off
+
+    modes: list[tuple[float, str]] = []
+
+    class Recorder(Supervisor):
+        def update(self, t: float, *args: object, **kwargs: object):  # type: ignore[no-untyped-def]
+            out = super().update(t, *args, **kwargs)  # type: ignore[arg-type]
+            modes.append((t, self.schedule.mode))
+            return out
+
+    for seed in (0, 4):
+        modes.clear()
+        sup = Recorder(DEFAULT.supervisor)
+        simulate(DEFAULT.scenario, DEFAULT.supervisor, 90.0, seed=seed, controller=sup,
+                 range_hook=silence)
+        schedule = sup.schedule
+        assert {m for t, m in modes if 39.0 < t < 40.0} == {'fine'}, seed
+        assert schedule.manoeuvres == 0, (seed, schedule.manoeuvres)   # type: ignore[attr-defined]
+        assert schedule._memory == 1.0, seed                          # type: ignore[attr-defined]
+        after = [(t, m) for t, m in modes if t > 45.0 and m != 'fine']
+        assert after and after[0][1] == 'track', after[:3]
+        back = next(t for t, m in modes if t > after[-1][0])
+        assert back - 45.0 < 40.0, (seed, back)
+
+
+def test_a_gap_is_not_a_sample_period() -> None:
+    """
+    A 5 s gap moves a 50 Hz link's period estimate by at most GAP_FACTOR periods' worth; a link
+    that slows to 1 Hz for good is still followed within a few samples.
+    """
+    gate = RangeGate()
+    t = 0.0
+    for _ in range(200):
+        t += 0.02
+        gate.offer(t, 5.0)
+    assert gate.period == pytest.approx(0.02)
+    gate.offer(t + 5.0, 5.0)
+    assert gate.period < 0.04, gate.period
+    t += 5.0
+    for _ in range(20):
+        t += 1.0
+        gate.offer(t, 5.0)
+    assert 0.8 < gate.period <= 1.0, gate.period
+
+
 def test_stamps_refuse_resends_and_adopt_a_restarted_clock() -> None:
     """Header stamps not newer than the last are refused; a run of them means a new clock."""
     sup = Supervisor(DEFAULT.supervisor)

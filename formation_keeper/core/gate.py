@@ -34,6 +34,12 @@ MAX_TRACKER_RATE = 10.0
 # (two within microseconds), and dividing a residual by such a gap would fling the tracker.
 PERIOD_RATE = 0.1
 MIN_PERIOD = 1e-3
+# A gap longer than GAP_FACTOR periods counts as GAP_FACTOR periods in the period estimate: an
+# outage (the supervisor's stale spell, docs/algorithm.md Sec. 9.8) is not the link's rate, and
+# one 5 s gap would otherwise make a 50 Hz link look like a 2 Hz one for the next second (and cap
+# the station schedule's gains, Sec. 10.1). A link that slows down for good is still followed:
+# each sample grows the estimate by up to 1 + PERIOD_RATE (GAP_FACTOR - 1), 1.9 times.
+GAP_FACTOR = 10.0
 
 
 @dataclass
@@ -78,7 +84,7 @@ class RangeGate:
             self.value = predicted + ALPHA * residual
             if dt > 0.0:
                 self.period = dt if math.isnan(self.period) else \
-                    self.period + PERIOD_RATE * (dt - self.period)
+                    self.period + PERIOD_RATE * (min(dt, GAP_FACTOR * self.period) - self.period)
                 self.velocity += BETA * residual / max(self.period, MIN_PERIOD)
                 self.velocity = max(-MAX_TRACKER_RATE, min(MAX_TRACKER_RATE, self.velocity))
             self.scale += SCALE_RATE * (abs(residual) - self.scale)

@@ -61,6 +61,12 @@ class GainSchedule(Protocol):
         return whether the gains changed.
         """
 
+    def resume(self) -> bool:
+        """
+        After a stale or disabled spell (docs/algorithm.md Sec. 9.8): agent 0 stood while the
+        formation went on, so the offset jumps; return whether the gains changed.
+        """
+
     @property
     def below_tracking(self) -> bool:
         """On station below the tracking gains (where the acceleration member may command)."""
@@ -114,6 +120,10 @@ class FixedGains:
 
     def restart_ladder(self, margin: float) -> bool:
         """Nothing to restart."""
+        return False
+
+    def resume(self) -> bool:
+        """Nothing to resume."""
         return False
 
     @property
@@ -295,6 +305,26 @@ class StationSchedule:
         if self.track is not None:
             top = max(top, self._top)
         return self._switch(top) if self._rung > top else False
+
+    def resume(self) -> bool:
+        """
+        After a stale or disabled spell: to the tracking rung, the filters restarted from the
+        next offset; return whether the gains changed.
+
+        Agent 0 stood while the formation went on, so the offset jumps by the formation's
+        motion during the spell (1.5 m after 5 s at 0.3 m/s). That jump is the outage's, not a
+        manoeuvre of the formation: counted as one (once per tick while the links' sampling
+        bound climbs back, :meth:`update`) it multiplied the manoeuvre memory up to
+        ``MEMORY_MAX``, and the fine gains came back only after a minute or more on the
+        faster rungs (docs/algorithm.md Sec. 10.1). The tracking gains close the jump; the
+        memory, the learnt noise and the counts are left as they were, and the way down
+        starts again. The fine mode (no tracking gains) keeps its exit rule.
+        """
+        if self.track is None or self._rung < 0:
+            return False
+        self._offset = (math.nan, math.nan)
+        self._drift.clear()
+        return self._switch(self._top) if self._rung > self._top else False
 
     @property
     def below_tracking(self) -> bool:

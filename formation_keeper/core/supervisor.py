@@ -526,7 +526,8 @@ class Supervisor:
 
     def _resume(self) -> None:
         """
-        After a stale or disabled spell: shift ``Z_1 b`` by the jump of ``e``.
+        After a stale or disabled spell: shift ``Z_1 b`` by the jump of ``e``, and tell the gain
+        schedule (:meth:`~formation_keeper.core.schedule.StationSchedule.resume`).
 
         The robot stood still while the formation moved on, which the frozen estimator did not
         see; so that ``R = Z_1 + G Z_2 - Q`` is what it was before the outage instead of
@@ -537,6 +538,9 @@ class Supervisor:
         self.schedule.gains.estimator.shift_readout(self._z1, self._e - e_before)
         if self.accel is not None:
             self.accel.shift_readout(self._e - e_before)
+        if self.schedule.resume():
+            # The jump is the outage's, not a manoeuvre (Sec. 10.1): the tracking gains close it.
+            self.monitor.lambda0 = self.schedule.gains.rate
 
     def _sampling_margin(self) -> float:
         """
