@@ -459,7 +459,9 @@ class TestRangeFaults:
                 f'after {stale[0]:.3f} s, in /diagnostics after {diag[0] - stopped:.3f} s')
         assert latency <= STALE_TIMEOUT + CONTROL_PERIOD + SLACK
         assert stale[0] <= STALE_TIMEOUT + CONTROL_PERIOD + SLACK
-        assert diag[0] - stopped <= STALE_TIMEOUT + DIAGNOSTICS_PERIOD + SLACK
+        # At the next 1 Hz status after the node went stale (its first zero command: under
+        # load that comes up to SLACK late, asserted above, and the status period adds to it).
+        assert diag[0] - zeros[0] <= DIAGNOSTICS_PERIOD + SLACK, (diag[0] - stopped, latency)
         assert 'n2' in mon.statuses_since(stopped)[-1].message
         # Zero for the whole outage (after the first zero), integrators frozen.
         end = mon.proxy.elapsed()
