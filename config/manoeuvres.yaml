@@ -58,6 +58,10 @@
     # The defaults, written out: the station gain schedule's tracking gains (fast, whenever the
     # formation manoeuvres, walked down to the fine gains when calm; 0 = the fine mode alone)
     # and the acceleration member (a model with the formation velocity's rate, in charge while
-    # a steady acceleration, an arc, stands out of its noise; 0 = off).
+    # a steady acceleration, an arc, stands out of its noise; 0 = off). The member detects on a
+    # slower, quieter design (slow arcs) and commands on it until the arc's turn would leave
+    # more than accel_turn_offset; then on accel_estimator_margin.
     track_estimator_margin: 2.5           # 1/s
     accel_estimator_margin: 0.7           # 1/s
+    accel_detect_margin: 0.35             # 1/s
+    accel_turn_offset: 0.02               # m

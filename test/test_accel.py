@@ -156,3 +156,77 @@ def test_the_member_needs_the_tracking_mode() -> None:
     off = ScenarioFile.load('config/default.yaml',
                             {'supervisor': {'track_estimator_margin': 0.0}}).supervisor
     assert off.accel_estimator_margin > 0.0 and Supervisor(off).accel is None
+
+
+def test_the_detecting_design_is_quieter_and_runs_until_the_member_is_in_charge() -> None:
+    """
+    The member detects on its slow design (less noise: a lower take-over limit) and commands
+    on it while the offset it would leave on the arc is small; a turning arc changes it to the
+    commanding design, a hand-back back to the detecting one (docs/algorithm.md Sec. 10.2).
+    """
+    fast = AccelerationMember(2, 0.7, 1.0)
+    member = AccelerationMember(2, 0.7, 1.0, detect_margin=0.35)
+    assert (member.margin, member.command_margin, fast.margin) == (0.35, 0.7, 0.7)
+    # Halving lambda cuts the filtered estimate's noise by about (1/2)^2.5 in variance terms.
+    ratio = member.accel_variance(1.0) / fast.accel_variance(1.0)
+    assert 0.05 < ratio < 0.3, ratio
+    sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0, turn_offset=0.02)
+    # A slow arc: 6 mm/s^2 turning at 0.012 rad/s leaves 10 w a / p^3 = 5 mm: slow design.
+    member.turn_rate = 0.012
+    t, states = _feed(sel, member, 0.0, 10.0, (0.006, 0.0))
+    assert states[-1] and member.margin == 0.35
+    # Faster turning (0.1 rad/s: 4.1 cm): the commanding design, for good while in charge.
+    member.turn_rate = 0.1
+    t, states = _feed(sel, member, t, H, (0.006, 0.0))
+    assert states[-1] and member.margin == 0.7
+    member.turn_rate = 0.0
+    t, states = _feed(sel, member, t, 1.0, (0.006, 0.0))
+    assert all(states) and member.margin == 0.7
+    # Handed back (off station): the detecting design again.
+    t, states = _feed(sel, member, t, H, (0.006, 0.0), on_station=False)
+    assert states == [False] and member.margin == 0.35
+
+
+def test_the_turn_rate_of_a_turning_estimate_is_found() -> None:
+    """The low-passed turn rate of the filtered estimate follows an acceleration that turns."""
+    member = AccelerationMember(2, 0.7, 1.0, detect_margin=0.35)
+    omega = 0.03
+    t = 0.0
+    for _ in range(int(120.0 / H)):
+        t += H
+        member.accel = 0.01 * np.array([math.cos(omega * t), math.sin(omega * t)])
+        # step() updates the rate from the filtered estimate; feed it a matching raw one.
+        member.z1[:] = 0.0
+        member.z2[:, 2] = -member.accel
+        member.step(H, np.zeros(2), np.zeros(2), np.eye(2))
+    assert member.turn_rate == pytest.approx(omega, rel=0.05)
+    assert member.turn_offset(0.35) == pytest.approx(10 * omega * 0.01 / 0.525 ** 3, rel=0.05)
+
+
+@pytest.mark.parametrize('radius, speed', [(25.0, 0.35), (20.0, 0.25)])
+def test_slow_arcs_are_held_within_three_centimetres(radius: float, speed: float) -> None:
+    """
+    The arc target on slow arcs (4.9 and 3.1 mm/s^2), reduced: default parameters, three
+    seeds, steady RMS (second half of 120 s) at most 3 cm. Detecting on the commanding design
+    (``accel_detect_margin: 0``, the sixth session's defaults) never puts the member in charge
+    here and holds 3.2-4.7 cm. The full figures: ``benchmarks/bench_manoeuvres.py``.
+    """
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.simulate import simulate
+    from formation_keeper.core.supervisor import Supervisor
+
+    def rms(detect: float, seed: int) -> tuple[float, int]:
+        f = ScenarioFile.load('config/default.yaml',
+                              {'neighbor_sim': {'path_segments': [1000.0, speed, speed / radius]},
+                               'supervisor': {'accel_detect_margin': detect}})
+        sup = Supervisor(f.supervisor)
+        res = simulate(f.scenario, f.supervisor, 120.0, seed=seed, controller=sup)
+        half = res.t >= 60.0
+        return float(np.sqrt(np.mean(res.range_error[half] ** 2))), \
+            sup.accel_selector.takeovers
+
+    for seed in (1, 2, 3):
+        value, takeovers = rms(0.35, seed)
+        assert value <= 0.03 and takeovers >= 1, (seed, value, takeovers)
+    value, takeovers = rms(0.0, 1)
+    assert value > 0.03 and takeovers == 0, (value, takeovers)

@@ -53,6 +53,8 @@ GOOD = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284,
     ({'track_estimator_margin': 2.5, 'manoeuvre_sigmas': 0.0, 'manoeuvre_radius': 0.0},
      'manoeuvre_radius'),
     ({'track_drift_radius': 0.0}, 'track_drift_radius'),
+    ({'accel_estimator_margin': 0.7, 'accel_detect_margin': 0.9}, 'accel_detect_margin'),
+    ({'accel_turn_offset': 0.0}, 'accel_turn_offset'),
 ])
 def test_bad_supervisor_parameter_is_named(change: dict, parameter: str) -> None:
     """Each mistake raises ConfigError whose message names the parameter."""

@@ -39,8 +39,11 @@ ORDER = 3
 A3 = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
 B3 = np.array([1.0, 0.0, 0.0])
 C3 = np.array([0.0, 1.0, 0.0])
-# Transitions kept per step length.
+# Transitions kept per step length (and design).
 CACHE_SIZE = 32
+# Time constant (s) of the low-pass filter on the turn rate of the acceleration estimate: the
+# direction of a small estimate is noisy, and an arc turns by a radian in tens of seconds.
+TURN_TIME = 20.0
 
 
 def triple_pole_gains(pole: float) -> tuple[FloatArray, FloatArray]:
@@ -66,22 +69,42 @@ class AccelerationMember:
     """
 
     def __init__(self, n_e: int, margin: float, filter_time: float,
-                 pole_factor: float = 1.5) -> None:
+                 pole_factor: float = 1.5, detect_margin: float = 0.0) -> None:
         self.n_e = n_e
-        self.margin = margin
         self.filter_time = filter_time
-        self.f, self.k = triple_pole_gains(pole_factor * margin)
-        self.a = A3 - np.outer(B3, self.f)
-        self._cache: OrderedDict[float, tuple[FloatArray, FloatArray, FloatArray]] = \
-            OrderedDict()
-        self._noise_gain = self._unit_noise()
+        self.pole_factor = pole_factor
+        # The commanding design and the detecting one (the same with detect_margin 0).
+        self.command_margin = margin
+        self.detect_margin = detect_margin if detect_margin > 0.0 else margin
+        self._designs: dict[float, tuple[FloatArray, FloatArray, FloatArray, float,
+                                         OrderedDict[float, tuple[FloatArray, FloatArray,
+                                                                  FloatArray]]]] = {}
+        self.use(self.detect_margin)
         self.reset()
 
+    def use(self, margin: float) -> None:
+        """
+        Run the design of lambda ``margin`` from now on (its gains are built once, its
+        transitions cached). The states are kept: ``R_3 = Z_1 + G Z_2 - Q_3`` is continuous
+        across the change, as E's across a change of gains (docs/algorithm.md Sec. 10).
+        """
+        design = self._designs.get(margin)
+        if design is None:
+            f, k = triple_pole_gains(self.pole_factor * margin)
+            a = A3 - np.outer(B3, f)
+            design = (f, k, a, self._unit_noise(a, f), OrderedDict())
+            self._designs[margin] = design
+        self.margin = margin
+        self.f, self.k, self.a, self._noise_gain, self._cache = design
+
     def reset(self) -> None:
-        """States and the filtered acceleration to zero."""
+        """States, the filtered acceleration and its turn rate to zero; the detecting design."""
         self.z1 = np.zeros((self.n_e, ORDER))
         self.z2 = np.zeros((2, ORDER))
         self.accel = np.zeros(2)
+        self.turn_rate = 0.0
+        self._heading = math.nan
+        self.use(self.detect_margin)
 
     def match_readout(self, e: FloatArray) -> None:
         """``Z_1 b_3 = e``, as E at the start (docs/algorithm.md Sec. 9.7)."""
@@ -116,6 +139,23 @@ class AccelerationMember:
         self.z2 = self.z2 @ phi + np.outer(ubar, gc)
         a = min(1.0, h / self.filter_time)
         self.accel += a * (self.acceleration(g_pinv) - self.accel)
+        # The turn rate of the filtered estimate (an arc's acceleration turns at the path's
+        # rate), low-passed over TURN_TIME.
+        heading = math.atan2(self.accel[1], self.accel[0])
+        if not math.isnan(self._heading) and h > 0.0:
+            turn = (heading - self._heading + math.pi) % (2.0 * math.pi) - math.pi
+            self.turn_rate += min(1.0, h / TURN_TIME) * (turn / h - self.turn_rate)
+        self._heading = heading
+
+    def turn_offset(self, margin: float) -> float:
+        """
+        The offset (m) that the design of lambda ``margin`` would leave on an arc turning at
+        the estimated :attr:`turn_rate` with the filtered acceleration: ``10 omega |a| / p^3``
+        (``p`` its pole; ``10 (omega/p)^3 r`` with ``r = |a| / omega^2``, docs/algorithm.md
+        Sec. 10.2).
+        """
+        pole = self.pole_factor * margin
+        return 10.0 * abs(self.turn_rate) * math.hypot(*self.accel) / pole ** 3
 
     def estimate(self, g_pinv: FloatArray) -> FloatArray:
         """``Ĝ^+ (Z_1 + Ĝ Z_2)``: the estimate of ``G^{-1} Q = [x̄_0, u_0 - v, -a]`` (2 x 3)."""
@@ -129,19 +169,20 @@ class AccelerationMember:
         """The raw estimate of the formation's acceleration in agent 0's frame (m/s^2)."""
         return -self.estimate(g_pinv)[:, 2]
 
-    def _unit_noise(self) -> float:
+    def _unit_noise(self, a: FloatArray, f: FloatArray) -> float:
         """
         Stationary variance of the filtered acceleration per unit of white noise on a row of
-        ``Ĝ^+ e`` (two-sided spectral density 1 m^2 s): the Lyapunov equation of the row
-        ``[z_1, filter]``, ``z_1' = z_1 A + eps f``, the filter on ``-z_1 c_3^T``.
+        ``Ĝ^+ e`` (two-sided spectral density 1 m^2 s) for the design ``(A, f)``: the Lyapunov
+        equation of the row ``[z_1, filter]``, ``z_1' = z_1 A + eps f``, the filter on
+        ``-z_1 c_3^T``.
         """
         n = ORDER + 1
         gen = np.zeros((n, n))       # column convention: x' = gen x + g eps
-        gen[:ORDER, :ORDER] = self.a.T
+        gen[:ORDER, :ORDER] = a.T
         gen[ORDER, 2] = -1.0 / self.filter_time
         gen[ORDER, ORDER] = -1.0 / self.filter_time
         g = np.zeros(n)
-        g[:ORDER] = self.f
+        g[:ORDER] = f
         cov = solve_continuous_lyapunov(gen, -np.outer(g, g))
         return float(cov[ORDER, ORDER])
 
@@ -165,7 +206,10 @@ class AccelerationSelector:
       :data:`STEADY` of its mean over :data:`LONG_FACTOR` times the filter's time constant. A
       sustained acceleration (an arc) passes; the decaying tail that a velocity step leaves in
       the estimate (a stop, a heading step: the constant-velocity model's case, for the
-      tracking gains) crosses its mean but does not stay near it.
+      tracking gains) crosses its mean but does not stay near it, and falls below its
+      magnitude (:data:`NOT_DECAYING`).
+    * The member's design (:meth:`update`): the detecting one until a turning arc needs the
+      commanding one.
     * Hand back to the constant-velocity model at once when the schedule leaves its lower rungs
       (a manoeuvre, or the approach), or once the acceleration estimate has stayed below
       :data:`HAND_BACK` times its limit for ``calm_time``.
@@ -177,13 +221,19 @@ class AccelerationSelector:
     # relative difference of the filtered estimate from it that counts as steady.
     LONG_FACTOR = 4.0
     STEADY = 0.5
+    # Steady also means not decaying: the filtered estimate keeps at least this fraction of its
+    # long mean's magnitude. A decaying tail falls below its (lagging) long mean; an arc's
+    # estimate does not. The detecting design's tails last long enough to pass the band above
+    # for the hold time (10 of 60 constant-velocity trials took charge after the approach).
+    NOT_DECAYING = 0.9
 
     def __init__(self, sigmas: float, floor: float, hold_time: float,
-                 calm_time: float) -> None:
+                 calm_time: float, turn_offset: float = 0.0) -> None:
         self.sigmas = sigmas
         self.floor = floor
         self.hold_time = hold_time
         self.calm_time = calm_time
+        self.turn_offset = turn_offset
         self.takeovers = 0
         self.reset()
 
@@ -198,8 +248,24 @@ class AccelerationSelector:
                on_station: bool) -> bool:
         """
         Decide after a step ``h`` ending at ``t`` from the member's filtered acceleration and
-        its predicted variance; return whether the member commands the next step.
+        its predicted variance (of the design it runs); return whether the member commands the
+        next step.
+
+        The member's design (when it has two): the detecting one while not in charge, and in
+        charge too while :meth:`AccelerationMember.turn_offset` of that design stays within
+        ``turn_offset``; above it the commanding design, until the member hands back.
         """
+        active = self._decide(t, h, member, accel_variance, on_station)
+        if not active:
+            member.use(member.detect_margin)
+        elif member.margin != member.command_margin and \
+                member.turn_offset(member.margin) > self.turn_offset:
+            member.use(member.command_margin)
+        return active
+
+    def _decide(self, t: float, h: float, member: AccelerationMember, accel_variance: float,
+                on_station: bool) -> bool:
+        """Whether the member commands the next step (the rules of the class docstring)."""
         accel = member.accel
         self._long += min(1.0, h / (self.LONG_FACTOR * member.filter_time)) * (accel - self._long)
         var = 0.0 if math.isnan(accel_variance) else accel_variance
@@ -212,7 +278,8 @@ class AccelerationSelector:
             return False
         if not self.active:
             diff = accel - self._long
-            steady = size2 > limit2 and float(diff @ diff) <= self.STEADY ** 2 * size2
+            steady = size2 > limit2 and float(diff @ diff) <= self.STEADY ** 2 * size2 and \
+                size2 >= self.NOT_DECAYING ** 2 * float(self._long @ self._long)
             if not steady:
                 self._steady_since = math.nan
             elif math.isnan(self._steady_since):

@@ -172,6 +172,15 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'docs/algorithm.md Sec. 10.2), run beside E and put in charge on station while its '
           'acceleration estimate stands out of its noise (an arc). Needs the tracking mode. '
           '0 = off.', 0.0, 100.0),
+    _spec('accel_detect_margin', DOUBLE, 0.35, '1/s',
+          'lambda of the design the acceleration member runs while it is not in charge (and '
+          'in charge while accel_turn_offset allows): slower than accel_estimator_margin, its '
+          'acceleration estimate is less noisy, so smaller accelerations (slow arcs) stand out '
+          'of it. 0 = the same design as accel_estimator_margin.', 0.0, 100.0),
+    _spec('accel_turn_offset', DOUBLE, 0.02, 'm',
+          'In charge, the acceleration member changes to its accel_estimator_margin design '
+          'when the offset the detecting design would leave on an arc, 10 omega |a| / p^3 '
+          '(omega the turn rate of its acceleration estimate), exceeds this.', 1e-6, 100.0),
     _spec('accel_filter_time', DOUBLE, 1.0, 's',
           "Time constant of the low-pass filter on the acceleration member's estimate.",
           1e-3, 1000.0),
@@ -549,6 +558,8 @@ class SupervisorConfig:
     manoeuvre_sigmas: float = 4.0
     manoeuvre_radius: float = 0.07
     accel_estimator_margin: float = 0.7
+    accel_detect_margin: float = 0.35
+    accel_turn_offset: float = 0.02
     accel_filter_time: float = 1.0
     accel_sigmas: float = 4.0
     accel_floor: float = 0.002
@@ -674,6 +685,11 @@ def _check_tracking(v: Mapping[str, Any]) -> None:
                           f'({v["track_convergence_rate"]}) and fine_estimator_margin '
                           f'({v["fine_estimator_margin"]}): it caps the tracking gains, which '
                           f'must stay faster than both, got {v["unicycle_track_margin"]}')
+    if v['accel_estimator_margin'] > 0.0 and \
+            v['accel_detect_margin'] > v['accel_estimator_margin']:
+        raise ConfigError('accel_detect_margin', f'must not exceed accel_estimator_margin '
+                          f'({v["accel_estimator_margin"]}): the detecting design is the slow '
+                          f'one, got {v["accel_detect_margin"]} (0 = the same design)')
     if v['manoeuvre_filter_time'] >= v['fine_filter_time']:
         raise ConfigError('manoeuvre_filter_time', f'must be below fine_filter_time '
                           f'({v["fine_filter_time"]} s): the detector compares the two filters')

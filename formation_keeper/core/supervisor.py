@@ -133,10 +133,12 @@ class Supervisor:
         self.accel: AccelerationMember | None = None
         self.accel_selector = AccelerationSelector(config.accel_sigmas, config.accel_floor,
                                                    config.accel_hold_time,
-                                                   config.accel_calm_time)
+                                                   config.accel_calm_time,
+                                                   config.accel_turn_offset)
         if config.accel_estimator_margin > 0.0 and schedule_name(config) == 'station':
             self.accel = AccelerationMember(self.n_e, config.accel_estimator_margin,
-                                            config.accel_filter_time)
+                                            config.accel_filter_time,
+                                            detect_margin=config.accel_detect_margin)
         self.time_resets = 0
         # Run-time control (Sec. 9.10): requests, not states, so reset() keeps them.
         self.enabled = True
@@ -485,12 +487,14 @@ class Supervisor:
         density = self._accel_density
         selector = self.accel_selector
         was = selector.active
+        running = accel.margin
+        # The member may command only if its commanding design is within the links' bound.
         selector.update(t, h, accel, accel.accel_variance(density),
-                        self.schedule.below_tracking and accel.margin <= max_margin)
+                        self.schedule.below_tracking and accel.command_margin <= max_margin)
         if was and not selector.active and \
-                self.schedule.restart_ladder(accel.margin):
-            # E takes over with the member's velocity estimate, as noisy as the member's
-            # design: from the schedule's rung of that speed down to the fine gains (Sec. 10).
+                self.schedule.restart_ladder(running):
+            # E takes over with the member's velocity estimate, as noisy as the design that
+            # ran: from the schedule's rung of that speed down to the fine gains (Sec. 10).
             self.monitor.lambda0 = self.schedule.gains.rate
 
     def _zero(self, t: float, status: Status) -> Command:
