@@ -167,9 +167,10 @@ def test_the_detecting_design_is_quieter_and_runs_until_the_member_is_in_charge(
     fast = AccelerationMember(2, 0.7, 1.0)
     member = AccelerationMember(2, 0.7, 1.0, detect_margin=0.35)
     assert (member.margin, member.command_margin, fast.margin) == (0.35, 0.7, 0.7)
-    # Halving lambda cuts the filtered estimate's noise by about (1/2)^2.5 in variance terms.
+    # Halving lambda cuts the filtered estimate's noise variance about 15 times (the Lyapunov
+    # figure: about p^4).
     ratio = member.accel_variance(1.0) / fast.accel_variance(1.0)
-    assert 0.05 < ratio < 0.3, ratio
+    assert 0.055 < ratio < 0.08, ratio
     sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0, turn_offset=0.02)
     # A slow arc: 6 mm/s^2 turning at 0.012 rad/s leaves 10 w a / p^3 = 5 mm: slow design.
     member.turn_rate = 0.012
@@ -207,9 +208,10 @@ def test_the_turn_rate_of_a_turning_estimate_is_found() -> None:
 def test_slow_arcs_are_held_within_three_centimetres(radius: float, speed: float) -> None:
     """
     The arc target on slow arcs (4.9 and 3.1 mm/s^2), reduced: default parameters, three
-    seeds, steady RMS (second half of 120 s) at most 3 cm. Detecting on the commanding design
-    (``accel_detect_margin: 0``, the sixth session's defaults) never puts the member in charge
-    here and holds 3.2-4.7 cm. The full figures: ``benchmarks/bench_manoeuvres.py``.
+    seeds, steady RMS (second half of 120 s) at most 3 cm, the member in charge. Detecting on
+    the commanding design (``accel_detect_margin: 0``, the sixth session's member) never put it
+    in charge on these runs and held 3.2-4.7 cm (measured when this test was written). The full
+    figures: ``benchmarks/bench_manoeuvres.py``.
     """
     from formation_keeper.core.config import ScenarioFile
     from formation_keeper.core.simulate import simulate
@@ -228,5 +230,31 @@ def test_slow_arcs_are_held_within_three_centimetres(radius: float, speed: float
     for seed in (1, 2, 3):
         value, takeovers = rms(0.35, seed)
         assert value <= 0.03 and takeovers >= 1, (seed, value, takeovers)
-    value, takeovers = rms(0.0, 1)
-    assert value > 0.03 and takeovers == 0, (value, takeovers)
+
+
+def test_a_decaying_tail_is_not_steady_for_the_detecting_design() -> None:
+    """
+    With a slower detecting design the take-over also needs the estimate not to decay (at
+    least NOT_DECAYING of its long mean's magnitude): a tail decaying over 10 s passes the
+    steadiness band for the hold time but is refused; a steady value is taken. A single design
+    keeps the rule without it (as before).
+    """
+    def tail(member: AccelerationMember) -> list[bool]:
+        sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0, turn_offset=0.02)
+        states, t = [], 0.0
+        for _ in range(int(8.0 / H)):          # the long mean warmed on 30 mm/s^2
+            t += H
+            member.accel = np.array([0.03, 0.0])
+            sel.update(t, H, member, 1e-6, False)
+        for _ in range(int(20.0 / H)):
+            t += H
+            member.accel = np.array([0.03 * math.exp(-(t - 8.0) / 10.0), 0.0])
+            states.append(sel.update(t, H, member, 1e-6, True))
+        return states
+
+    assert not any(tail(AccelerationMember(2, 0.7, 1.0, detect_margin=0.35)))
+    assert any(tail(AccelerationMember(2, 0.7, 1.0)))          # the single design: taken
+    sel = AccelerationSelector(4.0, 0.002, 3.0, 5.0, turn_offset=0.02)
+    _, states = _feed(sel, AccelerationMember(2, 0.7, 1.0, detect_margin=0.35), 0.0, 10.0,
+                      (0.03, 0.0))
+    assert states[-1]

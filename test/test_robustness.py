@@ -15,7 +15,7 @@ from formation_keeper.core.config import ScenarioFile, SupervisorConfig
 from formation_keeper.core.gate import RangeGate
 from formation_keeper.core.simulate import simulate
 from formation_keeper.core.supervisor import Supervisor
-from formation_keeper.core.types import Status
+from formation_keeper.core.types import Command, Status
 
 ROOT = Path(__file__).resolve().parents[1]
 DEFAULT = ScenarioFile.load(ROOT / 'config' / 'default.yaml')
@@ -242,8 +242,8 @@ def test_an_outage_is_not_a_manoeuvre() -> None:
     modes: list[tuple[float, str]] = []
 
     class Recorder(Supervisor):
-        def update(self, t: float, *args: object, **kwargs: object):  # type: ignore[no-untyped-def]
-            out = super().update(t, *args, **kwargs)  # type: ignore[arg-type]
+        def update(self, t: float, ranges: np.ndarray | None = None) -> Command:
+            out = super().update(t, ranges)
             modes.append((t, self.schedule.mode))
             return out
 

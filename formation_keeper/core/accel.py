@@ -63,9 +63,11 @@ class AccelerationMember:
     """
     The estimator and controller of the constant-acceleration model, for ``n_e`` error rows.
 
-    States ``Z_1`` (n_e x 3) and ``Z_2`` (2 x 3); ``margin`` is its lambda (a triple pole at
-    ``-pole_factor lambda``), ``filter_time`` the time constant of the low-passed acceleration
-    estimate that the selection reads (:attr:`accel`).
+    States ``Z_1`` (n_e x 3) and ``Z_2`` (2 x 3); ``margin`` is the lambda of its commanding
+    design (a triple pole at ``-pole_factor lambda``), ``detect_margin`` that of the design it
+    runs while not in charge (0: the same), ``filter_time`` the time constant of the low-passed
+    acceleration estimate that the selection reads (:attr:`accel`). :attr:`margin` is the
+    design in use, :attr:`command_margin` and :attr:`detect_margin` the two designs.
     """
 
     def __init__(self, n_e: int, margin: float, filter_time: float,
@@ -221,10 +223,12 @@ class AccelerationSelector:
     # relative difference of the filtered estimate from it that counts as steady.
     LONG_FACTOR = 4.0
     STEADY = 0.5
-    # Steady also means not decaying: the filtered estimate keeps at least this fraction of its
-    # long mean's magnitude. A decaying tail falls below its (lagging) long mean; an arc's
-    # estimate does not. The detecting design's tails last long enough to pass the band above
-    # for the hold time (10 of 60 constant-velocity trials took charge after the approach).
+    # With a detecting design slower than the commanding one, steady also means not decaying:
+    # the filtered estimate keeps at least this fraction of its long mean's magnitude. A
+    # decaying tail falls below its (lagging) long mean; an arc's estimate does not. The slow
+    # design's tails last long enough to pass the band above for the hold time (10 of 60
+    # constant-velocity trials took charge after the approach). A single design (detect_margin
+    # 0) keeps the rule without it, as before.
     NOT_DECAYING = 0.9
 
     def __init__(self, sigmas: float, floor: float, hold_time: float,
@@ -278,8 +282,10 @@ class AccelerationSelector:
             return False
         if not self.active:
             diff = accel - self._long
-            steady = size2 > limit2 and float(diff @ diff) <= self.STEADY ** 2 * size2 and \
-                size2 >= self.NOT_DECAYING ** 2 * float(self._long @ self._long)
+            steady = size2 > limit2 and float(diff @ diff) <= self.STEADY ** 2 * size2
+            if steady and member.detect_margin < member.command_margin:
+                # The detecting design's tails last longer: steady also means not decaying.
+                steady = size2 >= self.NOT_DECAYING ** 2 * float(self._long @ self._long)
             if not steady:
                 self._steady_since = math.nan
             elif math.isnan(self._steady_since):

@@ -83,8 +83,11 @@ class RangeGate:
         if abs(residual) <= self.width(t, sigma):
             self.value = predicted + ALPHA * residual
             if dt > 0.0:
-                self.period = dt if math.isnan(self.period) else \
-                    self.period + PERIOD_RATE * (min(dt, GAP_FACTOR * self.period) - self.period)
+                if math.isnan(self.period):
+                    self.period = dt
+                else:
+                    step = min(dt, GAP_FACTOR * max(self.period, MIN_PERIOD))
+                    self.period += PERIOD_RATE * (step - self.period)
                 self.velocity += BETA * residual / max(self.period, MIN_PERIOD)
                 self.velocity = max(-MAX_TRACKER_RATE, min(MAX_TRACKER_RATE, self.velocity))
             self.scale += SCALE_RATE * (abs(residual) - self.scale)

@@ -324,6 +324,7 @@ class StationSchedule:
             return False
         self._offset = (math.nan, math.nan)
         self._drift.clear()
+        self._calm.clear()
         return self._switch(self._top) if self._rung > self._top else False
 
     @property

@@ -545,6 +545,12 @@ class Supervisor:
         if self.schedule.resume():
             # The jump is the outage's, not a manoeuvre (Sec. 10.1): the tracking gains close it.
             self.monitor.lambda0 = self.schedule.gains.rate
+        if self.accel is not None and not self.schedule.below_tracking and \
+                self.accel_selector.active:
+            # Off the rungs where the member may command: E (which followed it) takes over now,
+            # not one tick later.
+            self.accel_selector.reset()
+            self.accel.use(self.accel.detect_margin)
 
     def _sampling_margin(self) -> float:
         """
