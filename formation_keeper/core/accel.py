@@ -141,13 +141,14 @@ class AccelerationMember:
         self.z2 = self.z2 @ phi + np.outer(ubar, gc)
         a = min(1.0, h / self.filter_time)
         self.accel += a * (self.acceleration(g_pinv) - self.accel)
-        # The turn rate of the filtered estimate (an arc's acceleration turns at the path's
-        # rate), low-passed over TURN_TIME.
-        heading = math.atan2(self.accel[1], self.accel[0])
-        if not math.isnan(self._heading) and h > 0.0:
-            turn = (heading - self._heading + math.pi) % (2.0 * math.pi) - math.pi
-            self.turn_rate += min(1.0, h / TURN_TIME) * (turn / h - self.turn_rate)
-        self._heading = heading
+        if self.detect_margin < self.command_margin:
+            # The turn rate of the filtered estimate (an arc's acceleration turns at the path's
+            # rate), low-passed over TURN_TIME; read only to choose between two designs.
+            heading = math.atan2(self.accel[1], self.accel[0])
+            if not math.isnan(self._heading) and h > 0.0:
+                turn = (heading - self._heading + math.pi) % (2.0 * math.pi) - math.pi
+                self.turn_rate += min(1.0, h / TURN_TIME) * (turn / h - self.turn_rate)
+            self._heading = heading
 
     def turn_offset(self, margin: float) -> float:
         """
@@ -261,7 +262,8 @@ class AccelerationSelector:
         """
         active = self._decide(t, h, member, accel_variance, on_station)
         if not active:
-            member.use(member.detect_margin)
+            if member.margin != member.detect_margin:
+                member.use(member.detect_margin)
         elif member.margin != member.command_margin and \
                 member.turn_offset(member.margin) > self.turn_offset:
             member.use(member.command_margin)

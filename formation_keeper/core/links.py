@@ -170,19 +170,20 @@ class RangeLinks:
             return np.diag(var)
         return np.diag(var[:-1]) + var[-1]
 
+    def _periods(self) -> list[float] | None:
+        """The links' sample periods (s), or None until every gate has one."""
+        periods = [g.period for g in self.gates]
+        return periods if all(p > 0.0 for p in periods) else None
+
     def sample_period(self) -> float:
         """The mean of the links' sample periods (s; NaN until every gate has one)."""
-        total = 0.0
-        for g in self.gates:
-            if not g.period > 0.0:
-                return math.nan
-            total += g.period
-        return total / len(self.gates)
+        periods = self._periods()
+        return math.nan if periods is None else sum(periods) / len(periods)
 
     def slowest_period(self) -> float:
         """The longest of the links' sample periods (s; NaN until every gate has one)."""
-        periods = [g.period for g in self.gates]
-        return max(periods) if all(p > 0.0 for p in periods) else math.nan
+        periods = self._periods()
+        return math.nan if periods is None else max(periods)
 
     def error(self) -> FloatArray:
         """

@@ -337,10 +337,6 @@ class StationSchedule:
             return self._rung >= 0
         return self._rung > self._top
 
-    def _held(self, t: float, inside: bool, duration: float) -> bool:
-        """Whether ``inside`` has held for ``duration`` (the timer restarts when it fails)."""
-        return self._calm.held(t, inside, duration)
-
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
                noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
         """Low-pass the offset estimate and apply the rules of the class docstring."""
@@ -369,10 +365,10 @@ class StationSchedule:
         top = self._top
         if rung < 0:
             if self.track is not None:
-                if self._held(t, distance <= self.track_enter_radius and not saturated,
+                if self._calm.held(t, distance <= self.track_enter_radius and not saturated,
                               self.track_hold_time):
                     return self._switch(top)
-            elif self._held(t, distance <= self.enter_radius and not saturated,
+            elif self._calm.held(t, distance <= self.enter_radius and not saturated,
                             self.hold_time) and self._noisy(noise):
                 return self._switch(0)
             return False
@@ -383,7 +379,7 @@ class StationSchedule:
             return self._switch(top if self.track is not None else -1)
         if self.track is None:
             # The fine mode: down its ladder when calm; nothing else to decide (or to pay).
-            if rung < last and self._held(t, distance <= self.enter_radius,
+            if rung < last and self._calm.held(t, distance <= self.enter_radius,
                                           self.fine_ladder_time) and self._noisy(noise):
                 return self._switch(rung + 1)
             return False
@@ -413,7 +409,7 @@ class StationSchedule:
         if rung < last:
             wait = (self.calm_time * self._memory * self._rungs[0].margin
                     / self._rungs[rung].margin)
-            if self._held(t, distance <= 0.5 * drift, wait):
+            if self._calm.held(t, distance <= 0.5 * drift, wait):
                 return self._switch(rung + 1)
         return False
 
