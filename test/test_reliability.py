@@ -202,6 +202,8 @@ class Monitor(Spinner):
         self.commands: list[tuple[float, float, float]] = []
         self.states: list[tuple[float, dict[str, float]]] = []
         self.diagnostics: list[tuple[float, DiagnosticStatus]] = []
+        # The header stamp (the supervisor's clock at publishing, system time) of each.
+        self.diagnostic_stamps: list[float] = []
         self.errors: list[tuple[float, float]] = []
         self.poses: list[tuple[float, float, float]] = []
         n = self.node
@@ -221,6 +223,7 @@ class Monitor(Spinner):
         status = _status(msg)
         if status is not None:
             self.diagnostics.append((time.monotonic(), status))
+            self.diagnostic_stamps.append(msg.header.stamp.sec + 1e-9 * msg.header.stamp.nanosec)
 
     def _on_error(self, msg: Float64) -> None:
         self.errors.append((time.monotonic(), float(msg.data)))
@@ -459,16 +462,19 @@ class TestRangeFaults:
                 f'after {stale[0]:.3f} s, in /diagnostics after {diag[0] - stopped:.3f} s')
         assert latency <= STALE_TIMEOUT + CONTROL_PERIOD + SLACK
         assert stale[0] <= STALE_TIMEOUT + CONTROL_PERIOD + SLACK
-        # STALE within two status periods of the node going stale (its first zero command).
-        # Meant: at the next 1 Hz status; in about one run of this class in five no status at
-        # all reaches this process for two seconds around the stop (receipts at -1.03, -0.03,
-        # -0.03 and 1.97 s in one), so the next status is the one after: docs/reliability.md,
-        # finding 8 (open). The receipts are reported for that finding.
-        received = [(round(t - stopped, 3), int.from_bytes(s.level, 'big'))
-                    for t, s in mon.diagnostics if t > stopped - 1.5]
-        _report(f'lost link: /diagnostics received (s after the last n2 sample, level): '
-                f'{received}')
-        assert diag[0] - zeros[0] <= 2 * DIAGNOSTICS_PERIOD + SLACK, (
+        # STALE at the next status after the node went stale (its first zero command). The
+        # receipts and publishing stamps are reported: before the supervisor's periodic timers
+        # dropped the executor's surplus calls, about one run in three published a status twice
+        # within 2 ms and then none for two seconds (docs/reliability.md, finding 8).
+        received = [(round(t - stopped, 3), round(stamp - stopped_wall, 3),
+                     int.from_bytes(s.level, 'big'))
+                    for (t, s), stamp in zip(mon.diagnostics, mon.diagnostic_stamps)
+                    if t > stopped - 1.5]
+        surplus = {v.key: v.value for v in mon.diagnostics[-1][1].values}.get(
+            'surplus timer calls dropped')
+        _report(f'lost link: /diagnostics (s after the last n2 sample: received, published; '
+                f'level): {received}; surplus timer calls dropped so far: {surplus}')
+        assert diag[0] - zeros[0] <= DIAGNOSTICS_PERIOD + SLACK, (
             diag[0] - stopped, latency, received)
         assert 'n2' in mon.statuses_since(stopped)[-1].message
         # Zero for the whole outage (after the first zero), integrators frozen.

@@ -75,6 +75,7 @@ from formation_keeper.nodes.params import (
     run_node,
     unknown_overrides,
 )
+from formation_keeper.nodes.timers import create_periodic_timer
 
 FloatArray = NDArray[np.float64]
 Twist3 = tuple[float, float, float]
@@ -178,7 +179,7 @@ class FormationSimNode(Node):
             self.create_subscription(TwistStamped, f'{f.name}/cmd_vel_stamped',
                                      lambda msg, k=k: self._on_command(k, msg.twist),
                                      sim.COMMAND_QOS)
-        self.create_timer(1.0 / float(values['sim_rate']), self._on_step)
+        create_periodic_timer(self, 1.0 / float(values['sim_rate']), self._on_step)
         links = sum(len(f.links) for f in self.followers)
         self.get_logger().info(
             f'{len(formation.leader_names)} leaders ({", ".join(formation.leader_names)}), '

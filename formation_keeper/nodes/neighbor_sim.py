@@ -78,6 +78,7 @@ from formation_keeper.nodes.sim_clock import (
     SampleSchedule,
     SimClock,
 )
+from formation_keeper.nodes.timers import create_periodic_timer
 
 FloatArray = NDArray[np.float64]
 
@@ -138,7 +139,7 @@ class NeighborSimNode(Node):
         self.create_subscription(Twist, 'cmd_vel', self._on_twist, COMMAND_QOS)
         self.create_subscription(TwistStamped, 'cmd_vel_stamped', self._on_twist_stamped,
                                  COMMAND_QOS)
-        self.create_timer(1.0 / float(values['sim_rate']), self._on_step)
+        create_periodic_timer(self, 1.0 / float(values['sim_rate']), self._on_step)
         clock = self.clock.describe()
         self.get_logger().info(
             f'{cfg.n} neighbours ({", ".join(cfg.neighbor_names)}), ranges at '

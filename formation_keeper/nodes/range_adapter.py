@@ -63,6 +63,7 @@ from formation_keeper.nodes.range_mapping import (
     read_path,
     Readings,
 )
+from formation_keeper.nodes.timers import create_periodic_timer
 from formation_keeper.ros_messages import message_class
 
 NODE_NAME = 'range_adapter'
@@ -205,7 +206,7 @@ class RangeAdapter(Node):
         except InvalidTopicNameException as exc:
             raise ConfigError('input_topic', f'invalid topic name: {exc}') from None
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        create_periodic_timer(self, DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         topics = {name: pub.topic_name for name, pub in self._range_publishers.items()}
         pairs = ', '.join(f'id {i} -> {topics[n]}' for i, n in self.mapping.names_by_id.items())
         self.get_logger().info(

@@ -48,6 +48,7 @@ from formation_keeper.core.config import (
 from formation_keeper.core.errors import ConfigError, FormationKeeperError
 from formation_keeper.nodes.params import declare_node_parameters, run_node
 from formation_keeper.nodes.qos import qos_from_rclpy, qos_to_rclpy
+from formation_keeper.nodes.timers import create_periodic_timer
 from formation_keeper.ros_messages import message_class
 
 NODE_NAME = 'recorder'
@@ -145,10 +146,10 @@ class Recorder(Node):
         self._skipped: set[str] = set()
         self._dropped_reported = 0
         self._diagnostics = self.create_publisher(DiagnosticArray, '/diagnostics', 10)
-        self.create_timer(DISCOVERY_PERIOD, self._discover)
-        self.create_timer(DIAGNOSTICS_PERIOD, self._publish_diagnostics)
+        create_periodic_timer(self, DISCOVERY_PERIOD, self._discover)
+        create_periodic_timer(self, DIAGNOSTICS_PERIOD, self._publish_diagnostics)
         if self.config.flush_period > 0:
-            self.create_timer(self.config.flush_period, self._writer.flush_if_due)
+            create_periodic_timer(self, self.config.flush_period, self._writer.flush_if_due)
         what = ', '.join(self.config.topics) if self.config.topics else 'all topics'
         self.get_logger().info(f'recording {what} to {self._writer.path}')
         self._discover()

@@ -51,7 +51,7 @@ from multiprocessing.connection import Connection
 import os
 import sys
 import time
-from typing import Any
+from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from geometry_msgs.msg import Twist, TwistStamped
@@ -98,6 +98,7 @@ from formation_keeper.nodes.params import (
     spec_values,
 )
 from formation_keeper.nodes.ticks import RangeTicks, RateDecimator
+from formation_keeper.nodes.timers import create_periodic_timer, PeriodicCallback
 from formation_keeper.nodes.wire import Float64ArrayWire, RangeWire, TwistWire
 
 NODE_NAME = 'supervisor'
@@ -263,8 +264,17 @@ class SupervisorBehaviour:
             if self.supervisor.drive.needs_odom else None)
         keep('service', self.create_service(SetBool, '~/enable', self._on_enable))
         keep('service', self.create_service(Trigger, '~/reset', self._on_reset))
-        self._control_timer = keep('timer', self.create_timer(1.0 / self.config.control_rate,
-                                                              self._on_tick))
+        # Periodic timers drop a surplus call of the executor (nodes/timers.py); the counts
+        # go to /diagnostics.
+        self._timer_guards: list[PeriodicCallback] = []
+
+        def periodic(period: float, callback: Callable[[], None],
+                     clock: Clock | None = None) -> Any:
+            timer, guard = create_periodic_timer(self, period, callback, clock)
+            self._timer_guards.append(guard)
+            return keep('timer', timer)
+
+        self._control_timer = periodic(1.0 / self.config.control_rate, self._on_tick)
         # tick_on_range: the tick of a range that arrives within min_tick_interval of the last
         # one (a one-shot timer, armed when needed).
         self._deferred_timer = keep('timer', self.create_timer(
@@ -275,10 +285,9 @@ class SupervisorBehaviour:
         self._last_tick_wall = time.monotonic()
         self._clock_stalled = False
         self._stall_reported = 0.0
-        keep('timer', self.create_timer(self._watchdog_period(), self._on_watchdog,
-                                        clock=Clock(clock_type=ClockType.STEADY_TIME)))
-        keep('timer', self.create_timer(float(values['diagnostics_period']),
-                                        self._on_diagnostics))
+        periodic(self._watchdog_period(), self._on_watchdog,
+                 Clock(clock_type=ClockType.STEADY_TIME))
+        periodic(float(values['diagnostics_period']), self._on_diagnostics)
         self._dwell_time_check = bool(values['dwell_time_check'])
         self._sync_enabled()
         self._log_summary()
@@ -639,6 +648,7 @@ class SupervisorBehaviour:
         self._reset_in_period = False
         self._fault_in_period = False
         extra = {'time resets': str(self.supervisor.time_resets),
+                 'surplus timer calls dropped': str(sum(g.surplus for g in self._timer_guards)),
                  'non-finite commands': str(self._command_faults),
                  'dwell time [s]': f'{self.config.dwell_time:g}',
                  'dwell-time bound [s]': ('not computed' if self._dwell_bound is None
