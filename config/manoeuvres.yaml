@@ -60,8 +60,11 @@
     # and the acceleration member (a model with the formation velocity's rate, in charge while
     # a steady acceleration, an arc, stands out of its noise; 0 = off). The member detects on a
     # slower, quieter design (slow arcs) and commands on it until the arc's turn would leave
-    # more than accel_turn_offset; then on accel_estimator_margin.
+    # more than accel_turn_offset; then on accel_estimator_margin. After each manoeuvre the
+    # sprint gains (faster still) are in charge for sprint_time, S holding its estimate.
     track_estimator_margin: 2.5           # 1/s
+    sprint_estimator_margin: 5.0          # 1/s
+    sprint_time: 1.5                      # s
     accel_estimator_margin: 0.7           # 1/s
     accel_detect_margin: 0.35             # 1/s
     accel_turn_offset: 0.02               # m

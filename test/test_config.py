@@ -54,6 +54,9 @@ GOOD = {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284,
      'manoeuvre_radius'),
     ({'track_drift_radius': 0.0}, 'track_drift_radius'),
     ({'accel_estimator_margin': 0.7, 'accel_detect_margin': 0.9}, 'accel_detect_margin'),
+    ({'sprint_estimator_margin': 2.5}, 'sprint_estimator_margin'),
+    ({'sprint_estimator_margin': -1.0}, 'sprint_estimator_margin'),
+    ({'sprint_time': -0.5}, 'sprint_time'),
     ({'accel_turn_offset': 0.0}, 'accel_turn_offset'),
 ])
 def test_bad_supervisor_parameter_is_named(change: dict, parameter: str) -> None:

@@ -85,6 +85,91 @@ def test_a_manoeuvre_on_a_slow_rung_goes_back_to_tracking_and_is_remembered() ->
     assert t - t0 >= 4 * 0.6 * 0.9
 
 
+def _sprinter(sprint_time: float = 1.5, calm_time: float = 0.6) -> StationSchedule:
+    """The schedule of :func:`_schedule` with sprint gains (lambda 5)."""
+    return StationSchedule(
+        _gains(0.6, 0.2), _gains(0.12, 0.04), _gains(2.5, 0.05), enter_radius=0.2,
+        exit_radius=0.6, hold_time=2.0, filter_time=1.0, track_enter_radius=1.0,
+        track_exit_radius=2.0, track_hold_time=0.5, calm_time=calm_time,
+        manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0, manoeuvre_radius=0.07,
+        ladder=[_gains(1.0, 0.05), _gains(0.4, 0.045)], drift_radius=0.05,
+        sprint=_gains(5.0, 0.05), sprint_time=sprint_time)
+
+
+def test_a_manoeuvre_sprints_then_tracks() -> None:
+    """
+    A manoeuvre below the tracking rung: the sprint gains for sprint_time (the tracking rung's
+    calm rule waits), then track; counted as one manoeuvre and one sprint.
+    """
+    s = _sprinter()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    assert s.mode == 'fine' and not s.sprinting
+    t, modes = _run(s, t, 0.5, (0.15, 0.0))
+    assert modes == ['sprint'] and s.sprinting and s.manoeuvres == 1 and s.sprints == 1
+    assert s.gains.margin == 5.0 and not s.below_tracking
+    started = t
+    while s.sprinting:
+        t, _ = _run(s, t, H, (0.0, 0.0))
+    assert s.mode == 'track' and t - started == pytest.approx(1.5, abs=0.5)
+
+
+def test_a_manoeuvre_on_the_tracking_rung_sprints_once_calm() -> None:
+    """
+    On the tracking rung a manoeuvre sprints, without a count in the memory; but not the way
+    in's offset, nor a second time before the offset has been calm again, nor on resume.
+    """
+    s = _sprinter(calm_time=1000.0)         # stays on the tracking rung
+    t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
+    assert modes == ['track']               # the approach's 0.5 m: no sprint
+    t, modes = _run(s, t, 4.0, (0.0, 0.0))  # calm
+    t, modes = _run(s, t, 0.3, (0.4, 0.0))
+    assert modes == ['sprint'] and s.manoeuvres == 0 and s.sprints == 1
+    t, modes = _run(s, t, 2.0, (0.4, 0.0))  # not calm since: track, no second sprint
+    assert modes == ['track'] and s.sprints == 1
+    t, modes = _run(s, t, 4.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.4, 0.0))
+    assert modes == ['sprint'] and s.sprints == 2
+    assert s.resume() and s.mode == 'track' and not s.sprinting
+    t, modes = _run(s, t, 1.0, (0.4, 0.0))  # the outage's jump: no sprint
+    assert not modes and s.sprints == 2
+
+
+def test_without_a_sprint_a_manoeuvre_tracks() -> None:
+    """sprint_time 0 (or no sprint gains): the schedule of the seventh session."""
+    s = _sprinter(sprint_time=0.0)
+    assert 'sprint' not in s.modes
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.5, (0.15, 0.0))
+    assert modes == ['track'] and s.sprints == 0
+
+
+def test_the_links_sampling_caps_the_sprint() -> None:
+    """A cap below the sprint lambda: no sprint; a sprint in progress ends when it falls."""
+    s = _sprinter()
+    t = 0.0
+    for offset, seconds in (((0.5, 0.0), 1.0), ((0.0, 0.0), 40.0), ((0.15, 0.0), 0.5)):
+        for _ in range(int(round(seconds / H))):
+            t += H
+            s.update(t, H, offset, False, lambda tau: 1e-8, max_margin=3.0)
+    assert s.mode == 'track' and s.manoeuvres == 1 and s.sprints == 0
+    fast = _sprinter()
+    t, _ = _run(fast, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(fast, t, 40.0, (0.0, 0.0))
+    t, modes = _run(fast, t, 0.5, (0.15, 0.0))
+    assert fast.sprinting
+    assert fast.update(t + H, H, (0.0, 0.0), False, lambda tau: 1e-8, max_margin=3.0)
+    assert fast.mode == 'track' and not fast.sprinting
+
+
+def test_sprint_gains_must_be_faster() -> None:
+    """The schedule refuses sprint gains without tracking gains or not faster than them."""
+    with pytest.raises(ValueError, match='sprint'):
+        StationSchedule(_gains(0.6, 0.2), _gains(0.12, 0.04), _gains(2.5, 0.05), 0.2, 0.6, 2.0,
+                        1.0, sprint=_gains(2.0, 0.05), sprint_time=1.0)
+
+
 def test_the_noise_sets_the_manoeuvre_limit() -> None:
     """With noisy ranges the same offset jump is noise, not a manoeuvre (scale-independent)."""
     s = _schedule()
@@ -191,6 +276,27 @@ def test_the_schedule_a_configuration_asks_for() -> None:
     assert schedule_name(dataclasses.replace(fine_mode, fine_estimator_margin=0.0)) == 'fixed'
 
 
+def test_the_sprint_obeys_the_tracking_gains_caps() -> None:
+    """
+    sprint_margin: the configured lambda within the base's cap; 0 when that leaves it no
+    faster than the tracking gains, without them, or with sprint_time 0.
+    """
+    from formation_keeper.core.config import SupervisorConfig
+    from formation_keeper.core.schedule import schedule_for, sprint_margin
+    cfg = SupervisorConfig.from_params(
+        {'neighbor_names': ['a', 'b', 'c'], 'desired_distances': [2.8284, 2.8284, 5.4641],
+         'nominal_neighbor_positions': [0.0, 0.0, 4.0, 0.0, 2.0, 3.4641]})
+    assert sprint_margin(cfg) == 5.0 and 'sprint' in schedule_for(cfg, 2).modes
+    assert sprint_margin(dataclasses.replace(cfg, base_time_constant=0.08)) == pytest.approx(5.0)
+    assert sprint_margin(dataclasses.replace(cfg, base_time_constant=0.15)) == pytest.approx(
+        0.5 / 0.15)
+    lagging = dataclasses.replace(cfg, base_time_constant=0.2)      # caps both at 2.5
+    assert sprint_margin(lagging) == 0.0 and 'sprint' not in schedule_for(lagging, 2).modes
+    assert sprint_margin(dataclasses.replace(cfg, base_type='unicycle')) == 0.0
+    assert sprint_margin(dataclasses.replace(cfg, track_estimator_margin=0.0)) == 0.0
+    assert sprint_margin(dataclasses.replace(cfg, sprint_time=0.0)) == 0.0
+
+
 def test_gate_scale_estimates_the_range_noise() -> None:
     """The gates' residual scale, which predicts the offset noise, is about sigma (10-100 Hz)."""
     from formation_keeper.core.config import ScenarioFile
@@ -255,15 +361,23 @@ def test_arcs_need_the_acceleration_member() -> None:
     assert with_member['steady_rms_m'] < 0.8 * without['steady_rms_m'], (with_member, without)
 
 
-def test_station_schedule_on_stops_measured() -> None:
+@pytest.mark.parametrize('seed', [0, 1])
+def test_sprints_shorten_stop_and_go(seed: int) -> None:
     """
-    Stop-and-go: what the schedule reaches today, as a guard against regressions.
-
-    It does not meet its target in every run (peaks <= 0.4 m after every stop and go, RMS
-    <= 10 cm): docs/benchmarks.md Sec. 4 has the figures. The fine mode alone gives 1.2 m here.
+    Stop-and-go (0.6 m/s, 3 s stops) on the default triangle: with the sprint gains every
+    bound of the target holds here (peaks <= 0.4 m, under 10 cm within 6 s, RMS <= 10 cm;
+    measured over 90 s: 0.35-0.37 m, 8.0-8.9 cm); without them (the seventh session's
+    schedule) the RMS is over 10 cm (11.1-11.7 cm) and at least a sixth higher. Not every run
+    of the benchmark meets the target: docs/benchmarks.md Sec. 4.
     """
-    stops = _manoeuvre_run('stop_go', 0)
-    assert stops['rms_after_first_m'] <= 0.13 and stops['peak_m'] <= 0.6, stops
+    with_sprint = _manoeuvre_run('stop_go', seed)
+    without = _manoeuvre_run('stop_go', seed, sprint_estimator_margin=0.0)
+    assert with_sprint['manoeuvres'] >= 8
+    assert with_sprint['peak_m'] <= 0.4 and with_sprint['recovery_s'] <= 6.0, with_sprint
+    assert with_sprint['rms_after_first_m'] <= 0.10, with_sprint
+    assert without['rms_after_first_m'] > 0.10, without
+    assert with_sprint['rms_after_first_m'] < 0.85 * without['rms_after_first_m'], (
+        with_sprint, without)
 
 
 def test_the_links_sampling_caps_the_tracking_rung() -> None:

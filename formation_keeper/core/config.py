@@ -157,6 +157,17 @@ SUPERVISOR_PARAMETERS: tuple[ParameterSpec, ...] = (
           'How long the offset estimate must stay above the drift limit before the gains go '
           'back up the ladder: a bias persists, a noise excursion of the low-passed estimate '
           '(time constant fine_filter_time) does not. 0 = at once.', 0.0, 1000.0),
+    _spec('sprint_estimator_margin', DOUBLE, 5.0, '1/s',
+          'lambda of the sprint design (the station gain schedule, beyond the paper): gains '
+          'faster than the tracking ones, in charge for sprint_time after each manoeuvre '
+          'detected on station (on the tracking rung too, once calm since the last), while S '
+          'holds its estimate: they shorten the transient of a stop, a start or a turn '
+          '(docs/algorithm.md Sec. 10.1). Not while the command saturates; capped as the '
+          'tracking gains are (base lag, unicycle, link sampling), off when the cap leaves '
+          'them no faster. 0 = off; otherwise above track_estimator_margin.', 0.0, 100.0),
+    _spec('sprint_time', DOUBLE, 1.5, 's',
+          'How long the sprint gains stay in charge after a detected manoeuvre before the '
+          'tracking gains return. 0 = no sprint.', 0.0, 100.0),
     _spec('manoeuvre_filter_time', DOUBLE, 0.2, 's',
           'Time constant of the fast low-pass filter on the offset estimate that detects a '
           'manoeuvre on the rungs below the tracking one; below fine_filter_time.', 1e-3, 100.0),
@@ -554,6 +565,8 @@ class SupervisorConfig:
     track_ladder_steps: int = 3
     track_drift_radius: float = 0.05
     track_drift_time: float = 1.0
+    sprint_estimator_margin: float = 5.0
+    sprint_time: float = 1.5
     manoeuvre_filter_time: float = 0.2
     manoeuvre_sigmas: float = 4.0
     manoeuvre_radius: float = 0.07
@@ -685,6 +698,10 @@ def _check_tracking(v: Mapping[str, Any]) -> None:
                           f'({v["track_convergence_rate"]}) and fine_estimator_margin '
                           f'({v["fine_estimator_margin"]}): it caps the tracking gains, which '
                           f'must stay faster than both, got {v["unicycle_track_margin"]}')
+    if 0.0 < v['sprint_estimator_margin'] <= v['track_estimator_margin']:
+        raise ConfigError('sprint_estimator_margin', f'must exceed track_estimator_margin '
+                          f'({v["track_estimator_margin"]}): the sprint gains are the faster '
+                          f'ones, got {v["sprint_estimator_margin"]} (0 = no sprint)')
     if v['accel_estimator_margin'] > 0.0 and \
             v['accel_detect_margin'] > v['accel_estimator_margin']:
         raise ConfigError('accel_detect_margin', f'must not exceed accel_estimator_margin '

@@ -68,6 +68,10 @@ class GainSchedule(Protocol):
         """
 
     @property
+    def sprinting(self) -> bool:
+        """Whether sprint gains are in charge after a manoeuvre (S holds Ĝ meanwhile)."""
+
+    @property
     def below_tracking(self) -> bool:
         """On station below the tracking gains (where the acceleration member may command)."""
 
@@ -127,6 +131,11 @@ class FixedGains:
         return False
 
     @property
+    def sprinting(self) -> bool:
+        """There are no sprint gains."""
+        return False
+
+    @property
     def below_tracking(self) -> bool:
         """There are no tracking gains."""
         return False
@@ -183,6 +192,10 @@ class StationSchedule:
     * back to ``track`` from any lower rung: a manoeuvre, the lag-compensated fast offset
       above ``manoeuvre_sigmas`` times its noise (predicted from the links' range noise, see
       :meth:`_manoeuvre`) and above ``manoeuvre_radius``;
+    * ``sprint`` (faster than ``track``) for ``sprint_time`` after each manoeuvre detected on
+      the tracking rung or below it (where the manoeuvre first sends the gains back to
+      ``track``): it shortens the transient of a stop, a start or a turn; then ``track``
+      again, whose rules (the calm way down, the exit) wait until the sprint is over;
     * up the ladder when the slow offset has stayed above the drift limit for ``drift_time``
       (the limit: ``track_drift_radius`` or ``manoeuvre_sigmas`` times the slow offset's
       noise, whichever is larger; a bias the rung cannot hold, e.g. an arc's, lasts, a noise
@@ -217,9 +230,12 @@ class StationSchedule:
                  manoeuvre_sigmas: float = 4.0, manoeuvre_radius: float = 0.07,
                  ladder: Sequence[Gains] = (), drift_radius: float = math.inf,
                  fine_ladder: Sequence[Gains] = (), fine_ladder_time: float = 0.0,
-                 noise_floor: float = 0.0, drift_time: float = 0.0) -> None:
+                 noise_floor: float = 0.0, drift_time: float = 0.0,
+                 sprint: Gains | None = None, sprint_time: float = 0.0) -> None:
         if fine is None and track is None:
             raise ValueError('a station schedule needs fine or tracking gains')
+        if sprint is not None and (track is None or sprint.margin <= track.margin):
+            raise ValueError('the sprint gains need tracking gains, and must be faster')
         self.coarse = coarse
         self.fine = fine
         self.track = track
@@ -238,6 +254,8 @@ class StationSchedule:
         self.drift_time = drift_time
         self.fine_ladder_time = fine_ladder_time
         self.noise_floor = noise_floor
+        self.sprint = sprint if sprint_time > 0.0 else None
+        self.sprint_time = sprint_time
         # The station rungs from fast to slow: track, the ladder, fine (the fine mode: its
         # ladder from the paper's gains, then fine).
         if track is None:
@@ -245,10 +263,12 @@ class StationSchedule:
         self._rungs: list[Gains] = [g for g in (track, *ladder, fine) if g is not None]
         self._modes = {'coarse': coarse, **({'track': track} if track is not None else {}),
                        **{f'ladder{i + 1}': g for i, g in enumerate(ladder)},
-                       **({'fine': fine} if fine is not None else {})}
+                       **({'fine': fine} if fine is not None else {}),
+                       **({'sprint': self.sprint} if self.sprint is not None else {})}
         self._names = {id(g): name for name, g in self._modes.items()}
         self._changes = 0
         self.manoeuvres = 0
+        self.sprints = 0
         self.reset()
 
     @property
@@ -276,6 +296,7 @@ class StationSchedule:
         if clear_counters:
             self._changes = 0
             self.manoeuvres = 0
+            self.sprints = 0
         self._gains = self.coarse
         self._rung = -1
         self._offset = (math.nan, math.nan)
@@ -287,8 +308,11 @@ class StationSchedule:
         self._drift = _Hold()         # the slow offset above the drift limit
         self._memory = 1.0
         self._top = 0
+        self._sprint_end = math.nan   # while the sprint gains are in charge: when they end
+        self._armed = False           # a sprint may start (calm since the way in, the last one)
 
     def _switch(self, rung: int) -> bool:
+        self._sprint_end = math.nan
         self._rung = rung
         self._gains = self.coarse if rung < 0 else self._rungs[rung]
         self._calm.clear()
@@ -325,7 +349,15 @@ class StationSchedule:
         self._offset = (math.nan, math.nan)
         self._drift.clear()
         self._calm.clear()
-        return self._switch(self._top) if self._rung > self._top else False
+        self._armed = False
+        if self._rung > self._top or self.sprinting:
+            return self._switch(self._top)
+        return False
+
+    @property
+    def sprinting(self) -> bool:
+        """Whether the sprint gains are in charge (after a manoeuvre, for ``sprint_time``)."""
+        return not math.isnan(self._sprint_end)
 
     @property
     def below_tracking(self) -> bool:
@@ -367,6 +399,7 @@ class StationSchedule:
             if self.track is not None:
                 if self._calm.held(t, distance <= self.track_enter_radius and not saturated,
                               self.track_hold_time):
+                    self._armed = False     # the approach's offset is not a manoeuvre
                     return self._switch(top)
             elif self._calm.held(t, distance <= self.enter_radius and not saturated,
                             self.hold_time) and self._noisy(noise):
@@ -388,16 +421,29 @@ class StationSchedule:
             self._noise_at = t
             self._predicted = noise(self.manoeuvre_filter_time)
         manoeuvre = self._manoeuvre(h)
+        if self.sprinting:
+            # The sprint runs its time (the tracking rung's rules wait), within the links' cap
+            # and without saturating.
+            if t >= self._sprint_end or saturated or not self._may_sprint(max_margin):
+                return self._switch(top)
+            return False
         if rung > top and manoeuvre:
             self.manoeuvres += 1
             self._memory = min(self._memory * self.MEMORY_GAIN, self.MEMORY_MAX)
-            return self._switch(top)
+            self._switch(top)
+            if not saturated:
+                self._sprint(t, max_margin)
+            return True
+        if rung == top and manoeuvre and not saturated and self._sprint(t, max_margin):
+            return True     # on the tracking rung: a sprint, not a new manoeuvre in memory
         # The slow offset's noise: the fast one's, averaged over filter_time instead of
         # manoeuvre_filter_time (white noise), times the same number of sigmas.
         fast_ms = self.noise
         fast_ms = 0.0 if math.isnan(fast_ms) else fast_ms
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
+        if distance <= 0.5 * drift:
+            self._armed = True
         if self._drift.held(t, rung > top and distance > drift, self.drift_time):
             # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
             # lasted drift_time (a noise excursion of the slow filter does not last): up the
@@ -412,6 +458,40 @@ class StationSchedule:
             if self._calm.held(t, distance <= 0.5 * drift, wait):
                 return self._switch(rung + 1)
         return False
+
+    def _may_sprint(self, max_margin: float) -> bool:
+        """Sprint gains exist, the links' sampling allows them and the tracking rung in full."""
+        return self.sprint is not None and self.sprint.margin <= max_margin and self._top == 0
+
+    def _sprint(self, t: float, max_margin: float) -> bool:
+        """
+        From the tracking rung: the sprint gains until ``t + sprint_time``, if they may run
+        (:meth:`_may_sprint`) and the slow offset has been calm (inside half the drift limit)
+        since the way in, a resume or the last sprint; return whether they took charge. On
+        the way in and after a resume the offset is the approach's or the outage's, not a
+        manoeuvre; after a sprint, a wrong estimate Ĝ makes the error grow, and the sprint
+        gains would drive the wrong way faster (one heading-step run: 0.71 m against 0.21 m
+        without sprints). For the same reason a sprint ends (and none starts) when the command
+        saturates: the sprint is for the transients of the linear design, and a wrong Ĝ at
+        full speed is the saturation guard's case (docs/algorithm.md Sec. 9.6; one slow-arc
+        run drove off to 3.7 m).
+
+        A manoeuvre changes the formation's velocity; the peak and the length of the transient
+        are set by how fast the estimate catches up. Faster gains for a short time shorten
+        both; held longer, their noise carries the error over 10 cm again and again (fixed
+        gains at lambda 5 on stop-and-go: RMS 6 cm against 10 cm at lambda 2.5, but up to 9.9 s
+        to stay under 10 cm; docs/algorithm.md Sec. 10.1).
+        """
+        if (self.sprint is None or not self._armed or self._rung != self._top
+                or not self._may_sprint(max_margin)):
+            return False
+        self._armed = False
+        self._gains = self.sprint
+        self._sprint_end = t + self.sprint_time
+        self._calm.clear()
+        self._changes += 1
+        self.sprints += 1
+        return True
 
     def _noisy(self, noise: Callable[[float], float]) -> bool:
         """
@@ -510,13 +590,34 @@ def track_margin(config: SupervisorConfig) -> float:
     margin = config.track_estimator_margin
     if margin <= 0.0:
         return 0.0
-    if config.base_type == 'unicycle' and abs(config.tag_offset[0]) < config.unicycle_lever:
-        margin = min(margin, config.unicycle_track_margin)
-    if config.base_time_constant > 0.0:
-        margin = min(margin, TRACK_LAG_PRODUCT / config.base_time_constant)
+    margin = min(margin, _base_cap(config))
     if margin <= max(config.fine_estimator_margin, config.track_convergence_rate):
         return 0.0
     return margin
+
+
+def _base_cap(config: SupervisorConfig) -> float:
+    """The fastest lambda the base can follow (:func:`track_margin`); inf if it has no cap."""
+    cap = math.inf
+    if config.base_type == 'unicycle' and abs(config.tag_offset[0]) < config.unicycle_lever:
+        cap = min(cap, config.unicycle_track_margin)
+    if config.base_time_constant > 0.0:
+        cap = min(cap, TRACK_LAG_PRODUCT / config.base_time_constant)
+    return cap
+
+
+def sprint_margin(config: SupervisorConfig) -> float:
+    """
+    The sprint design's lambda: ``sprint_estimator_margin`` within the base's cap of
+    :func:`track_margin`; 0 (no sprint) without tracking gains, with ``sprint_time`` 0, or when
+    the cap leaves it no faster than the tracking gains (a base that cannot follow those
+    cannot follow faster ones).
+    """
+    track = track_margin(config)
+    if track <= 0.0 or config.sprint_estimator_margin <= 0.0 or config.sprint_time <= 0.0:
+        return 0.0
+    margin = min(config.sprint_estimator_margin, _base_cap(config))
+    return margin if margin > track else 0.0
 
 
 def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
@@ -527,6 +628,9 @@ def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
     margin = track_margin(config)
     track = (Gains(n_e, margin, config.track_convergence_rate, h0)
              if margin > 0.0 else None)
+    sprint = sprint_margin(config)
+    sprint_gains = (Gains(n_e, sprint, config.track_convergence_rate, h0)
+                    if sprint > 0.0 else None)
     ladder: list[Gains] = []
     if fine is not None and track is not None:
         ladder = _ladder(track, fine, config.track_ladder_steps, n_e, h0)
@@ -539,7 +643,8 @@ def _station(config: SupervisorConfig, n_e: int) -> StationSchedule:
         config.fine_filter_time, config.track_enter_radius, config.track_exit_radius,
         config.track_hold_time, config.track_calm_time, config.manoeuvre_filter_time,
         config.manoeuvre_sigmas, config.manoeuvre_radius, ladder, config.track_drift_radius,
-        fine_ladder, config.fine_ladder_time, config.fine_noise_floor, config.track_drift_time)
+        fine_ladder, config.fine_ladder_time, config.fine_noise_floor, config.track_drift_time,
+        sprint_gains, config.sprint_time)
 
 
 # Gain schedules by name: each builds itself from a configuration and the dimension of e.

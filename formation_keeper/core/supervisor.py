@@ -451,7 +451,10 @@ class Supervisor:
             saturated = self._integrate(h)
             self.limiter.observe(t, saturated, self._e)
             logic = self.logic
-            if not logic.idle(h):
+            if self.schedule.sprinting:
+                # S holds its estimate through a sprint (docs/algorithm.md Sec. 10.1).
+                logic.hold(h)
+            elif not logic.idle(h):
                 w12, w22, tr11 = self.monitor.blocks()
                 event = logic.advance(h, w12, w22, tr11)
         if not latest:

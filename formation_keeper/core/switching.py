@@ -61,6 +61,14 @@ class DwellTimeSwitching:
             return True
         return False
 
+    def hold(self, dt: float) -> None:
+        """
+        Advance ``tau`` by ``dt`` without sampling or deciding: S holds Ĝ (a sprint of the
+        station schedule, docs/algorithm.md Sec. 10.1). A sample already taken waits for its
+        decision; the next decision falls at the first tick after the hold.
+        """
+        self.tau += dt
+
     def advance(self, dt: float, w12: FloatArray, w22: FloatArray,
                 tr11: float) -> SwitchEvent | None:
         """

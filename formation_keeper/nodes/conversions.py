@@ -233,7 +233,7 @@ def state_vector(state: SupervisorState) -> FloatArray:
     return np.concatenate([np.asarray(head, dtype=float), state.g_hat.ravel(),
                            np.asarray(mid, dtype=float), state.e.ravel(), state.e_hat.ravel(),
                            np.asarray(links, dtype=float),
-                           [float(state.fine_mode), float(state.gain_mode == 'track'),
+                           [float(state.fine_mode), float(state.gain_mode in ('track', 'sprint')),
                             state.heading, state.odom_age, *state.twist, float(state.enabled),
                             float(state.restarts), float(state.reshapes)]])
 
