@@ -20,12 +20,25 @@ DOMAIN_ID = pick_test_domain('FK_TEST_DOMAIN_TIMERS')
 PERIOD = 0.05
 
 
+class _FakeClock:
+    def __init__(self) -> None:
+        self.ns = 10**12
+
+    def now(self) -> '_FakeClock':
+        return self
+
+    @property
+    def nanoseconds(self) -> int:
+        return self.ns
+
+
 class _FakeTimer:
-    """What the guard reads of an rclpy timer: the time to the next call (ns), reset()."""
+    """What the guard reads of an rclpy timer: the time to the next call (ns), its clock."""
 
     def __init__(self, left_ns: int | None) -> None:
         self.left_ns = left_ns
         self.resets = 0
+        self.clock = _FakeClock()
 
     def time_until_next_call(self) -> int | None:
         return self.left_ns
@@ -43,12 +56,19 @@ def _guard(left: float | None) -> tuple[PeriodicCallback, _FakeTimer, list[int]]
     return guard, timer, calls
 
 
-@pytest.mark.parametrize('left', [0.01, 0.5, 1.0, 1.4, None])
-def test_a_due_call_runs(left: float | None) -> None:
-    """Inside a due call the timer has a period or less to go (None: cancelled): it runs."""
+@pytest.mark.parametrize('left', [0.01, 0.5, 1.0, 1.4])
+def test_a_due_call_runs(left: float) -> None:
+    """Inside a due call the timer has a period or less to go: it runs."""
     guard, timer, calls = _guard(left)
     guard()
     assert calls == [1] and timer.resets == 0 and guard.surplus == 0
+
+
+def test_a_cancelled_timer_does_not_call_back() -> None:
+    """A call queued before the timer was cancelled is dropped (not counted as surplus)."""
+    guard, timer, calls = _guard(None)
+    guard()
+    assert calls == [] and guard.surplus == 0
 
 
 def test_a_surplus_call_is_dropped_and_the_timer_reset() -> None:
@@ -60,8 +80,29 @@ def test_a_surplus_call_is_dropped_and_the_timer_reset() -> None:
     guard, timer, calls = _guard(1.98)
     guard()
     assert calls == [] and timer.resets == 1 and guard.surplus == 1
+    timer.clock.ns += int(PERIOD * 1e9)
     guard()     # after the reset: a period to go, a due call again
     assert calls == [1] and guard.surplus == 1
+
+
+def test_a_call_soon_after_the_last_one_is_dropped() -> None:
+    """
+    Less than half a period after the last call that ran: surplus, whatever the time left
+    (a first dispatch that ran late leaves less than 1.5 periods after the second); half a
+    period or more, or a clock that went back: it runs.
+    """
+    guard, timer, calls = _guard(0.5)
+    guard()
+    timer.left_ns = int(1.3 * PERIOD * 1e9)
+    timer.clock.ns += int(0.1 * PERIOD * 1e9)
+    guard()
+    assert calls == [1] and guard.surplus == 1 and timer.resets == 1
+    timer.clock.ns += int(0.6 * PERIOD * 1e9)
+    guard()
+    assert calls == [1, 1]
+    timer.clock.ns -= int(100 * PERIOD * 1e9)     # sim time restarted
+    guard()
+    assert calls == [1, 1, 1] and guard.surplus == 1
 
 
 @pytest.fixture
@@ -75,9 +116,10 @@ def node() -> Iterator[object]:
 
 def test_the_guard_reads_a_real_timer(node: object) -> None:
     """
-    With an rclpy timer (units, and what rcl_timer_call does): after one call of the timer a
-    call of the callback is due; after a second rcl call without the timer being due (what the
-    executor's surplus dispatch does) it is dropped, and the reset leaves one period to go.
+    With an rclpy timer (units, its clock, what rcl_timer_call does): after one call of the
+    timer a call of the callback is due; after a second rcl call without the timer being due
+    (what the executor's surplus dispatch does) it is dropped, and the reset leaves at most one
+    period to go. A destroyed timer's queued call does nothing.
     """
     calls: list[int] = []
     timer, guard = create_periodic_timer(node, PERIOD, lambda: calls.append(1))  # type: ignore
@@ -86,9 +128,11 @@ def test_the_guard_reads_a_real_timer(node: object) -> None:
     timer.handle.call_timer()   # a due dispatch (rcl advances the timer by a period)
     guard()
     assert calls == [1] and guard.surplus == 0
-    timer.handle.call_timer()   # a second dispatch a moment later: two periods to go
-    assert timer.time_until_next_call() > 1.5 * PERIOD * 1e9
+    timer.handle.call_timer()   # a second dispatch a moment later
     guard()
     assert calls == [1] and guard.surplus == 1
     left = timer.time_until_next_call()
     assert 0 < left <= PERIOD * 1e9
+    node.destroy_timer(timer)   # type: ignore
+    guard()
+    assert calls == [1]

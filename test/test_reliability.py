@@ -464,8 +464,8 @@ class TestRangeFaults:
         assert stale[0] <= STALE_TIMEOUT + CONTROL_PERIOD + SLACK
         # STALE at the next status after the node went stale (its first zero command). The
         # receipts and publishing stamps are reported: before the supervisor's periodic timers
-        # dropped the executor's surplus calls, about one run in three published a status twice
-        # within 2 ms and then none for two seconds (docs/reliability.md, finding 8).
+        # dropped the executor's surplus calls, 5 runs of 12 published a status twice within
+        # 3 ms and then none for two seconds (docs/reliability.md, finding 8).
         received = [(round(t - stopped, 3), round(stamp - stopped_wall, 3),
                      int.from_bytes(s.level, 'big'))
                     for (t, s), stamp in zip(mon.diagnostics, mon.diagnostic_stamps)

@@ -108,31 +108,79 @@ def test_a_manoeuvre_sprints_then_tracks() -> None:
     t, modes = _run(s, t, 0.5, (0.15, 0.0))
     assert modes == ['sprint'] and s.sprinting and s.manoeuvres == 1 and s.sprints == 1
     assert s.gains.margin == 5.0 and not s.below_tracking
-    started = t
+    assert s.changes == 5               # way in, three rungs down, one change to the sprint
+    ended = t
     while s.sprinting:
-        t, _ = _run(s, t, H, (0.0, 0.0))
-    assert s.mode == 'track' and t - started == pytest.approx(1.5, abs=0.5)
+        ended, _ = _run(s, ended, H, (0.0, 0.0))
+    # Started at the detection, within the 0.5 s window before t; lasts sprint_time.
+    assert s.mode == 'track' and 1.0 - H <= ended - t <= 1.5 + H and s.changes == 6
 
 
-def test_a_manoeuvre_on_the_tracking_rung_sprints_once_calm() -> None:
+def test_a_manoeuvre_on_the_tracking_rung_sprints_once_calm_on_station() -> None:
     """
-    On the tracking rung a manoeuvre sprints, without a count in the memory; but not the way
-    in's offset, nor a second time before the offset has been calm again, nor on resume.
+    On the tracking rung a manoeuvre sprints, without a count in the memory, once the schedule
+    has been on station (below the tracking rung) and the offset calm; not on the way in, not
+    a second time before the offset has been calm again, not on resume.
     """
-    s = _sprinter(calm_time=1000.0)         # stays on the tracking rung
-    t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
+    approach = _sprinter(calm_time=1000.0)  # never leaves the tracking rung
+    t, modes = _run(approach, 0.0, 1.0, (0.5, 0.0))
     assert modes == ['track']               # the approach's 0.5 m: no sprint
-    t, modes = _run(s, t, 4.0, (0.0, 0.0))  # calm
-    t, modes = _run(s, t, 0.3, (0.4, 0.0))
-    assert modes == ['sprint'] and s.manoeuvres == 0 and s.sprints == 1
-    t, modes = _run(s, t, 2.0, (0.4, 0.0))  # not calm since: track, no second sprint
+    t, modes = _run(approach, t, 4.0, (0.0, 0.0))
+    t, modes = _run(approach, t, 0.3, (0.4, 0.0))
+    assert not modes and approach.sprints == 0      # calm, but not yet on station
+    s = _sprinter()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.15, 0.0))
+    assert modes == ['sprint'] and s.manoeuvres == 1 and s.sprints == 1
+    t, modes = _run(s, t, 2.0, (0.15, 0.0))     # not calm since: track, no second sprint
     assert modes == ['track'] and s.sprints == 1
-    t, modes = _run(s, t, 4.0, (0.0, 0.0))
+    t, modes = _run(s, t, 2.5, (0.0, 0.0))      # calm again (memory 4: still tracking)
+    assert not modes and s.mode == 'track'
     t, modes = _run(s, t, 0.3, (0.4, 0.0))
-    assert modes == ['sprint'] and s.sprints == 2
-    assert s.resume() and s.mode == 'track' and not s.sprinting
-    t, modes = _run(s, t, 1.0, (0.4, 0.0))  # the outage's jump: no sprint
-    assert not modes and s.sprints == 2
+    assert modes == ['sprint'] and s.manoeuvres == 1 and s.sprints == 2
+    assert s.resume() and s.mode == 'track' and not s.sprinting     # a resume ends it
+    t, _ = _run(s, t, 1.0, (0.0, 0.0))          # calm again (the filters restarted): armed
+    assert s.mode == 'track'
+    assert not s.resume()                       # on the tracking rung: no change of gains
+    t, modes = _run(s, t, 1.0, (0.4, 0.0))      # the outage's jump: no sprint
+    assert 'sprint' not in modes and s.sprints == 2
+    t, _ = _run(s, t, 3.0, (0.0, 0.0))
+    s.offset_jumped()                           # a new shape: no sprint either
+    t, modes = _run(s, t, 1.0, (0.4, 0.0))
+    assert 'sprint' not in modes and s.sprints == 2
+    t, _ = _run(s, t, 3.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.4, 0.0))      # a manoeuvre again
+    assert modes == ['sprint'] and s.sprints == 3
+
+
+def _on_station_sprinting() -> tuple[StationSchedule, float]:
+    s = _sprinter()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.15, 0.0))
+    assert modes == ['sprint']
+    return s, t
+
+
+def test_saturation_ends_a_sprint_and_starts_none() -> None:
+    """A saturated command ends a sprint; a manoeuvre while saturated goes to track only."""
+    s, t = _on_station_sprinting()
+    t, modes = _run(s, t, H, (0.15, 0.0), saturated=True)
+    assert modes == ['track'] and not s.sprinting
+    calm = _sprinter()
+    t, _ = _run(calm, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(calm, t, 40.0, (0.0, 0.0))
+    t, modes = _run(calm, t, 0.3, (0.15, 0.0), saturated=True)
+    assert modes == ['track'] and calm.manoeuvres == 1 and calm.sprints == 0
+
+
+def test_far_from_the_station_a_sprint_gives_way_to_the_papers_gains() -> None:
+    """The tracking rung's exit to coarse does not wait for the sprint to end."""
+    s, t = _on_station_sprinting()
+    changes = s.changes
+    t, modes = _run(s, t, 0.2, (20.0, 0.0))
+    assert modes == ['coarse'] and not s.sprinting and s.changes == changes + 1
 
 
 def test_without_a_sprint_a_manoeuvre_tracks() -> None:
@@ -378,6 +426,41 @@ def test_sprints_shorten_stop_and_go(seed: int) -> None:
     assert without['rms_after_first_m'] > 0.10, without
     assert with_sprint['rms_after_first_m'] < 0.85 * without['rms_after_first_m'], (
         with_sprint, without)
+
+
+def test_s_holds_its_estimate_through_every_sprint() -> None:
+    """
+    In the closed loop (stop-and-go, default triangle, seed 0): no switch of Ĝ falls on a tick
+    that a sprint was in charge at the start of, and there are sprints to look at.
+    """
+    from pathlib import Path
+    import sys
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / 'benchmarks'))
+    import bench_manoeuvres as bench
+
+    from formation_keeper.core.config import ScenarioFile
+    from formation_keeper.core.supervisor import Supervisor
+
+    ticks: list[tuple[bool, int]] = []
+
+    class Watched(Supervisor):
+        def update(self, t: float, ranges: object = None) -> object:
+            sprinting = self.schedule.sprinting
+            out = super().update(t, ranges)
+            ticks.append((sprinting, self.logic.switches))
+            return out
+
+    original = bench.make_controller
+    bench.make_controller = lambda name, truth, sup: Watched(sup)
+    try:
+        bench.run_case('stop_go', 0, 0, 'supervisor', 60.0, ScenarioFile.load(bench.CONFIG))
+    finally:
+        bench.make_controller = original
+    held = [i for i in range(1, len(ticks)) if ticks[i][0]]
+    assert len(held) > 200                          # several sprints of 75 ticks
+    assert all(ticks[i][1] == ticks[i - 1][1] for i in held)
+    assert ticks[-1][1] > 20                        # S switches outside the sprints
 
 
 def test_the_links_sampling_caps_the_tracking_rung() -> None:

@@ -67,6 +67,9 @@ class GainSchedule(Protocol):
         formation went on, so the offset jumps; return whether the gains changed.
         """
 
+    def offset_jumped(self) -> None:
+        """The offset estimate jumps for a reason that is not a manoeuvre (a new shape)."""
+
     @property
     def sprinting(self) -> bool:
         """Whether sprint gains are in charge after a manoeuvre (S holds Ĝ meanwhile)."""
@@ -129,6 +132,9 @@ class FixedGains:
     def resume(self) -> bool:
         """Nothing to resume."""
         return False
+
+    def offset_jumped(self) -> None:
+        """Nothing to disarm."""
 
     @property
     def sprinting(self) -> bool:
@@ -194,8 +200,9 @@ class StationSchedule:
       :meth:`_manoeuvre`) and above ``manoeuvre_radius``;
     * ``sprint`` (faster than ``track``) for ``sprint_time`` after each manoeuvre detected on
       the tracking rung or below it (where the manoeuvre first sends the gains back to
-      ``track``): it shortens the transient of a stop, a start or a turn; then ``track``
-      again, whose rules (the calm way down, the exit) wait until the sprint is over;
+      ``track``), on station and once calm: it shortens the transient of a stop, a start or
+      a turn; then ``track`` again, whose calm rule waits until the sprint is over (the exit
+      to ``coarse`` does not wait);
     * up the ladder when the slow offset has stayed above the drift limit for ``drift_time``
       (the limit: ``track_drift_radius`` or ``manoeuvre_sigmas`` times the slow offset's
       noise, whichever is larger; a bias the rung cannot hold, e.g. an arc's, lasts, a noise
@@ -283,7 +290,7 @@ class StationSchedule:
 
     @property
     def modes(self) -> dict[str, Gains]:
-        """``coarse`` (the paper's gains), ``track``, ``ladder1``..., ``fine`` (as configured)."""
+        """``coarse`` (the paper's gains), ``track``, ``ladder1``..., ``fine``, ``sprint``."""
         return self._modes
 
     @property
@@ -310,9 +317,12 @@ class StationSchedule:
         self._top = 0
         self._sprint_end = math.nan   # while the sprint gains are in charge: when they end
         self._armed = False           # a sprint may start (calm since the way in, the last one)
+        self._on_station = False      # below the tracking rung once since the way in
 
     def _switch(self, rung: int) -> bool:
         self._sprint_end = math.nan
+        if rung > self._top:
+            self._on_station = True
         self._rung = rung
         self._gains = self.coarse if rung < 0 else self._rungs[rung]
         self._calm.clear()
@@ -353,6 +363,15 @@ class StationSchedule:
         if self._rung > self._top or self.sprinting:
             return self._switch(self._top)
         return False
+
+    def offset_jumped(self) -> None:
+        """
+        A new shape (docs/algorithm.md Sec. 9.10): the offset jumps to the new place, which the
+        detector takes for a manoeuvre as before (back to the tracking gains), but no sprint
+        follows until the offset has been calm again: S then looks for Ĝ among the new shape's
+        candidates, which a sprint's hold would delay.
+        """
+        self._armed = False
 
     @property
     def sprinting(self) -> bool:
@@ -400,6 +419,7 @@ class StationSchedule:
                 if self._calm.held(t, distance <= self.track_enter_radius and not saturated,
                               self.track_hold_time):
                     self._armed = False     # the approach's offset is not a manoeuvre
+                    self._on_station = False
                     return self._switch(top)
             elif self._calm.held(t, distance <= self.enter_radius and not saturated,
                             self.hold_time) and self._noisy(noise):
@@ -430,11 +450,12 @@ class StationSchedule:
         if rung > top and manoeuvre:
             self.manoeuvres += 1
             self._memory = min(self._memory * self.MEMORY_GAIN, self.MEMORY_MAX)
-            self._switch(top)
+            self._switch(top)               # one change of gains, to track or on to sprint
             if not saturated:
                 self._sprint(t, max_margin)
             return True
         if rung == top and manoeuvre and not saturated and self._sprint(t, max_margin):
+            self._changes += 1
             return True     # on the tracking rung: a sprint, not a new manoeuvre in memory
         # The slow offset's noise: the fast one's, averaged over filter_time instead of
         # manoeuvre_filter_time (white noise), times the same number of sigmas.
@@ -466,10 +487,13 @@ class StationSchedule:
     def _sprint(self, t: float, max_margin: float) -> bool:
         """
         From the tracking rung: the sprint gains until ``t + sprint_time``, if they may run
-        (:meth:`_may_sprint`) and the slow offset has been calm (inside half the drift limit)
+        (:meth:`_may_sprint`), the schedule has been on station (below the tracking rung)
+        since the way in, and the slow offset has been calm (inside half the drift limit)
         since the way in, a resume or the last sprint; return whether they took charge. On
         the way in and after a resume the offset is the approach's or the outage's, not a
-        manoeuvre; after a sprint, a wrong estimate Ĝ makes the error grow, and the sprint
+        manoeuvre (in a chain of followers, the neighbours of one still converging move too:
+        sprints then cost config/six_robots.yaml's chain two of 24 follower runs); after a
+        sprint, a wrong estimate Ĝ makes the error grow, and the sprint
         gains would drive the wrong way faster (one heading-step run: 0.71 m against 0.21 m
         without sprints). For the same reason a sprint ends (and none starts) when the command
         saturates: the sprint is for the transients of the linear design, and a wrong Ĝ at
@@ -482,14 +506,13 @@ class StationSchedule:
         gains at lambda 5 on stop-and-go: RMS 6 cm against 10 cm at lambda 2.5, but up to 9.9 s
         to stay under 10 cm; docs/algorithm.md Sec. 10.1).
         """
-        if (self.sprint is None or not self._armed or self._rung != self._top
-                or not self._may_sprint(max_margin)):
+        if (self.sprint is None or not self._armed or not self._on_station
+                or self._rung != self._top or not self._may_sprint(max_margin)):
             return False
         self._armed = False
         self._gains = self.sprint
         self._sprint_end = t + self.sprint_time
         self._calm.clear()
-        self._changes += 1
         self.sprints += 1
         return True
 

@@ -241,7 +241,7 @@ class Supervisor:
 
     @property
     def gain_mode(self) -> str:
-        """The gains in use: ``coarse`` (the paper's), ``fine`` or ``track``."""
+        """The gains in use: a key of the schedule's modes (``coarse``: the paper's)."""
         return self.schedule.mode
 
     @property
@@ -339,6 +339,7 @@ class Supervisor:
             self.estimator.shift_readout(self._z1, self._e - e_before)
             if self.accel is not None:
                 self.accel.shift_readout(self._e - e_before)
+        self.schedule.offset_jumped()
         self.reshapes += 1
 
     # ------------------------------------------------------------------------------ step

@@ -63,10 +63,13 @@ class DwellTimeSwitching:
 
     def hold(self, dt: float) -> None:
         """
-        Advance ``tau`` by ``dt`` without sampling or deciding: S holds Ĝ (a sprint of the
-        station schedule, docs/algorithm.md Sec. 10.1). A sample already taken waits for its
-        decision; the next decision falls at the first tick after the hold.
+        Hold Ĝ for ``dt``: no sample, no decision (a sprint of the station schedule,
+        docs/algorithm.md Sec. 10.1). A sample taken before the hold is dropped and ``tau``
+        runs on: at its first tick after the hold S samples and decides at once (the decision
+        does not wait ``tau_C``: measured on 40 runs each, waiting it cost three of the
+        heading-step runs that meet every bound, and won one of stop-and-go).
         """
+        self._pending = None
         self.tau += dt
 
     def advance(self, dt: float, w12: FloatArray, w22: FloatArray,
