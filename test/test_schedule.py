@@ -163,6 +163,40 @@ def _on_station_sprinting() -> tuple[StationSchedule, float]:
     return s, t
 
 
+def test_a_new_shape_starts_no_sprint_and_ends_one() -> None:
+    """
+    offset_jumped (a reshape): the jump right after is taken for a manoeuvre (to track) but
+    starts no sprint, even though the slow filter is still calm for a few ticks; a sprint in
+    progress ends; later manoeuvres sprint again.
+    """
+    s = _sprinter()
+    t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
+    t, _ = _run(s, t, 40.0, (0.0, 0.0))
+    assert s.mode == 'fine'
+    s.offset_jumped()
+    t, modes = _run(s, t, 1.0, (0.2, 0.0))
+    assert 'track' in modes and 'sprint' not in modes and s.sprints == 0
+    t, _ = _run(s, t, 4.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.4, 0.0))
+    assert modes == ['sprint'] and s.sprints == 1
+    s.offset_jumped()
+    assert s.mode == 'track' and not s.sprinting
+
+
+def test_tracking_gains_alone_sprint_once_calm() -> None:
+    """Without fine gains (no rung below tracking), calm on the tracking rung is the station."""
+    s = StationSchedule(
+        _gains(0.6, 0.2), None, _gains(2.5, 0.05), enter_radius=0.2, exit_radius=0.6,
+        hold_time=2.0, filter_time=1.0, track_enter_radius=1.0, track_exit_radius=2.0,
+        track_hold_time=0.5, calm_time=0.6, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0,
+        manoeuvre_radius=0.07, drift_radius=0.05, sprint=_gains(5.0, 0.05), sprint_time=1.5)
+    t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
+    assert modes == ['track']
+    t, modes = _run(s, t, 4.0, (0.0, 0.0))
+    t, modes = _run(s, t, 0.3, (0.4, 0.0))
+    assert modes == ['sprint'] and s.sprints == 1
+
+
 def test_saturation_ends_a_sprint_and_starts_none() -> None:
     """A saturated command ends a sprint; a manoeuvre while saturated goes to track only."""
     s, t = _on_station_sprinting()

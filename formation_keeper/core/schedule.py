@@ -318,6 +318,8 @@ class StationSchedule:
         self._sprint_end = math.nan   # while the sprint gains are in charge: when they end
         self._armed = False           # a sprint may start (calm since the way in, the last one)
         self._on_station = False      # below the tracking rung once since the way in
+        self._t = -math.inf           # the time of the last update
+        self._arm_after = -math.inf   # no arming before (a new shape)
 
     def _switch(self, rung: int) -> bool:
         self._sprint_end = math.nan
@@ -368,10 +370,15 @@ class StationSchedule:
         """
         A new shape (docs/algorithm.md Sec. 9.10): the offset jumps to the new place, which the
         detector takes for a manoeuvre as before (back to the tracking gains), but no sprint
-        follows until the offset has been calm again: S then looks for Ĝ among the new shape's
-        candidates, which a sprint's hold would delay.
+        follows, and one in progress ends: S then looks for Ĝ among the new shape's
+        candidates, which a sprint's hold would delay. The slow filter still holds the old
+        place for a while, so the sprint is armed again only once the offset has been calm
+        ``2 * filter_time`` after the jump or later.
         """
         self._armed = False
+        self._arm_after = self._t + 2.0 * self.filter_time
+        if self.sprinting:
+            self._switch(self._top)
 
     @property
     def sprinting(self) -> bool:
@@ -391,6 +398,7 @@ class StationSchedule:
     def update(self, t: float, h: float, offset: tuple[float, float], saturated: bool,
                noise: Callable[[float], float], max_margin: float = math.inf) -> bool:
         """Low-pass the offset estimate and apply the rules of the class docstring."""
+        self._t = t
         ex, ey = offset
         if math.isnan(self._offset[0]):
             self._offset = (ex, ey)
@@ -464,7 +472,12 @@ class StationSchedule:
         drift = max(self.drift_radius, self.manoeuvre_sigmas * math.sqrt(
             fast_ms * self.manoeuvre_filter_time / self.filter_time))
         if distance <= 0.5 * drift:
-            self._armed = True
+            if t >= self._arm_after:
+                self._armed = True
+            if rung == last:
+                self._on_station = True     # no rung below the tracking one: calm is station
+        if rung > top:
+            self._on_station = True         # (also when a cap of the rungs has lifted)
         if self._drift.held(t, rung > top and distance > drift, self.drift_time):
             # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
             # lasted drift_time (a noise excursion of the slow filter does not last): up the

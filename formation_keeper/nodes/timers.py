@@ -15,7 +15,8 @@ a period later instead of two. A call is surplus if it comes less than half a pe
 timer's clock) after the last call that ran, or if it leaves more than 1.5 periods to the next
 call (inside a due call the timer, already advanced, has at most one period to go). The first
 rule also drops the catch-up call that follows a late one closely, which is harmless: a tick
-just ran. A clock that jumps back (sim time restarted) is not a surplus call.
+just ran, and after the reset the next call is a period away, so no timer is starved. A clock
+that jumps back (sim time restarted) costs at most one call.
 """
 
 from __future__ import annotations
