@@ -6,7 +6,8 @@ dispatches a periodic timer twice within a millisecond and then not at all for t
 each reset of a timer queues a new evaluation of every timer on that clock (the supervisor
 resets its control timer at every range tick), two evaluations that both find a timer due
 before its dispatch has run queue it twice, and each dispatch calls ``rcl_timer_call``, which
-advances the timer by a period whether or not it was due. Measured (docs/reliability.md,
+advances the timer by a period whether or not it was due (the path as read from rclpy's timers
+manager; the effect is measured). Measured (docs/reliability.md,
 finding 8): the supervisor's 1 Hz ``/diagnostics`` published twice 1-3 ms apart and then
 nothing for two seconds, in 5 of 12 runs of ``test_lost_link``.
 
