@@ -301,6 +301,19 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
     from formation_keeper.core.inputlog import decode_inputs
     op, _ = open_loop
     assert op.config is not None and op.inputs
+    # The batch with the reset may reach this process seconds after the tests above saw its
+    # effects (a reliable sample lost and repaired at the writer's next heartbeat, on a loaded
+    # machine: a fresh-clone CI run found it missing): wait for it, decoding each batch once.
+    kinds: list[str] = []
+    seen = [0]
+
+    def reset_logged() -> bool:
+        for m in op.inputs[seen[0]:]:
+            kinds.extend(ev.kind for r in message_records(m) for ev in decode_inputs(r).events)
+        seen[0] = len(op.inputs)
+        return 'reset' in kinds
+
+    assert op.spin_until(reset_logged, TIMEOUT), kinds
     writer = BagWriter(tmp_path / 'bag')
     writer.add_topic(f'{NAMESPACE}/supervisor/config', 'std_msgs/msg/String')
     writer.add_topic(f'{NAMESPACE}/supervisor/inputs', 'std_msgs/msg/Float64MultiArray')
@@ -308,8 +321,6 @@ def test_the_session_replays_to_the_bit(open_loop: tuple[Operator, NodeProcess],
     for k, msg in enumerate(op.inputs):
         writer.write(f'{NAMESPACE}/supervisor/inputs', serialize_message(msg), 2 + k)
     writer.close()
-    records = [record for m in op.inputs for record in message_records(m)]
-    kinds = [ev.kind for r in records for ev in decode_inputs(r).events]
     assert kinds == ['enable', 'enable', 'reset'], kinds
     summary = replay(tmp_path / 'bag').summary
     assert summary['reproducible'] and summary['reproduced'], summary
