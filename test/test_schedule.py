@@ -18,15 +18,17 @@ def _gains(margin: float, rate: float) -> Gains:
     return Gains(2, margin, rate, H)
 
 
-def _schedule(track: bool = True, fine: bool = True, drift_time: float = 0.0
-              ) -> StationSchedule:
+def _schedule(track: bool = True, fine: bool = True, drift_time: float = 0.0,
+              sprint_time: float = 0.0, calm_time: float = 0.6) -> StationSchedule:
+    """A station schedule; with tracking gains, sprint gains (lambda 5) for ``sprint_time``."""
     ladder = [_gains(1.0, 0.05), _gains(0.4, 0.045)] if track and fine else []
     return StationSchedule(
         _gains(0.6, 0.2), _gains(0.12, 0.04) if fine else None,
         _gains(2.5, 0.05) if track else None, enter_radius=0.2, exit_radius=0.6, hold_time=2.0,
         filter_time=1.0, track_enter_radius=1.0, track_exit_radius=2.0, track_hold_time=0.5,
-        calm_time=0.6, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0, manoeuvre_radius=0.07,
-        ladder=ladder, drift_radius=0.05, drift_time=drift_time)
+        calm_time=calm_time, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0,
+        manoeuvre_radius=0.07, ladder=ladder, drift_radius=0.05, drift_time=drift_time,
+        sprint=_gains(5.0, 0.05) if track else None, sprint_time=sprint_time)
 
 
 def _run(s: StationSchedule, t0: float, seconds: float, offset: tuple[float, float],
@@ -85,23 +87,12 @@ def test_a_manoeuvre_on_a_slow_rung_goes_back_to_tracking_and_is_remembered() ->
     assert t - t0 >= 4 * 0.6 * 0.9
 
 
-def _sprinter(sprint_time: float = 1.5, calm_time: float = 0.6) -> StationSchedule:
-    """The schedule of :func:`_schedule` with sprint gains (lambda 5)."""
-    return StationSchedule(
-        _gains(0.6, 0.2), _gains(0.12, 0.04), _gains(2.5, 0.05), enter_radius=0.2,
-        exit_radius=0.6, hold_time=2.0, filter_time=1.0, track_enter_radius=1.0,
-        track_exit_radius=2.0, track_hold_time=0.5, calm_time=calm_time,
-        manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0, manoeuvre_radius=0.07,
-        ladder=[_gains(1.0, 0.05), _gains(0.4, 0.045)], drift_radius=0.05,
-        sprint=_gains(5.0, 0.05), sprint_time=sprint_time)
-
-
 def test_a_manoeuvre_sprints_then_tracks() -> None:
     """
     A manoeuvre below the tracking rung: the sprint gains for sprint_time (the tracking rung's
     calm rule waits), then track; counted as one manoeuvre and one sprint.
     """
-    s = _sprinter()
+    s = _schedule(sprint_time=1.5)
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
     assert s.mode == 'fine' and not s.sprinting
@@ -122,13 +113,13 @@ def test_a_manoeuvre_on_the_tracking_rung_sprints_once_calm_on_station() -> None
     has been on station (below the tracking rung) and the offset calm; not on the way in, not
     a second time before the offset has been calm again, not on resume.
     """
-    approach = _sprinter(calm_time=1000.0)  # never leaves the tracking rung
+    approach = _schedule(sprint_time=1.5, calm_time=1000.0)  # never leaves the tracking rung
     t, modes = _run(approach, 0.0, 1.0, (0.5, 0.0))
     assert modes == ['track']               # the approach's 0.5 m: no sprint
     t, modes = _run(approach, t, 4.0, (0.0, 0.0))
     t, modes = _run(approach, t, 0.3, (0.4, 0.0))
     assert not modes and approach.sprints == 0      # calm, but not yet on station
-    s = _sprinter()
+    s = _schedule(sprint_time=1.5)
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
     t, modes = _run(s, t, 0.3, (0.15, 0.0))
@@ -155,7 +146,7 @@ def test_a_manoeuvre_on_the_tracking_rung_sprints_once_calm_on_station() -> None
 
 
 def _on_station_sprinting() -> tuple[StationSchedule, float]:
-    s = _sprinter()
+    s = _schedule(sprint_time=1.5)
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
     t, modes = _run(s, t, 0.3, (0.15, 0.0))
@@ -169,7 +160,7 @@ def test_a_new_shape_starts_no_sprint_and_ends_one() -> None:
     starts no sprint, even though the slow filter is still calm for a few ticks; a sprint in
     progress ends; later manoeuvres sprint again.
     """
-    s = _sprinter()
+    s = _schedule(sprint_time=1.5)
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
     assert s.mode == 'fine'
@@ -185,11 +176,7 @@ def test_a_new_shape_starts_no_sprint_and_ends_one() -> None:
 
 def test_tracking_gains_alone_sprint_once_calm() -> None:
     """Without fine gains (no rung below tracking), calm on the tracking rung is the station."""
-    s = StationSchedule(
-        _gains(0.6, 0.2), None, _gains(2.5, 0.05), enter_radius=0.2, exit_radius=0.6,
-        hold_time=2.0, filter_time=1.0, track_enter_radius=1.0, track_exit_radius=2.0,
-        track_hold_time=0.5, calm_time=0.6, manoeuvre_filter_time=0.2, manoeuvre_sigmas=4.0,
-        manoeuvre_radius=0.07, drift_radius=0.05, sprint=_gains(5.0, 0.05), sprint_time=1.5)
+    s = _schedule(fine=False, sprint_time=1.5)
     t, modes = _run(s, 0.0, 1.0, (0.5, 0.0))
     assert modes == ['track']
     t, modes = _run(s, t, 4.0, (0.0, 0.0))
@@ -202,7 +189,7 @@ def test_saturation_ends_a_sprint_and_starts_none() -> None:
     s, t = _on_station_sprinting()
     t, modes = _run(s, t, H, (0.15, 0.0), saturated=True)
     assert modes == ['track'] and not s.sprinting
-    calm = _sprinter()
+    calm = _schedule(sprint_time=1.5)
     t, _ = _run(calm, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(calm, t, 40.0, (0.0, 0.0))
     t, modes = _run(calm, t, 0.3, (0.15, 0.0), saturated=True)
@@ -219,7 +206,7 @@ def test_far_from_the_station_a_sprint_gives_way_to_the_papers_gains() -> None:
 
 def test_without_a_sprint_a_manoeuvre_tracks() -> None:
     """sprint_time 0 (or no sprint gains): the schedule of the seventh session."""
-    s = _sprinter(sprint_time=0.0)
+    s = _schedule()
     assert 'sprint' not in s.modes
     t, _ = _run(s, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(s, t, 40.0, (0.0, 0.0))
@@ -229,14 +216,14 @@ def test_without_a_sprint_a_manoeuvre_tracks() -> None:
 
 def test_the_links_sampling_caps_the_sprint() -> None:
     """A cap below the sprint lambda: no sprint; a sprint in progress ends when it falls."""
-    s = _sprinter()
+    s = _schedule(sprint_time=1.5)
     t = 0.0
     for offset, seconds in (((0.5, 0.0), 1.0), ((0.0, 0.0), 40.0), ((0.15, 0.0), 0.5)):
         for _ in range(int(round(seconds / H))):
             t += H
             s.update(t, H, offset, False, lambda tau: 1e-8, max_margin=3.0)
     assert s.mode == 'track' and s.manoeuvres == 1 and s.sprints == 0
-    fast = _sprinter()
+    fast = _schedule(sprint_time=1.5)
     t, _ = _run(fast, 0.0, 1.0, (0.5, 0.0))
     t, _ = _run(fast, t, 40.0, (0.0, 0.0))
     t, modes = _run(fast, t, 0.5, (0.15, 0.0))

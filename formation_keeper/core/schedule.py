@@ -323,8 +323,6 @@ class StationSchedule:
 
     def _switch(self, rung: int) -> bool:
         self._sprint_end = math.nan
-        if rung > self._top:
-            self._on_station = True
         self._rung = rung
         self._gains = self.coarse if rung < 0 else self._rungs[rung]
         self._calm.clear()
@@ -449,6 +447,8 @@ class StationSchedule:
             self._noise_at = t
             self._predicted = noise(self.manoeuvre_filter_time)
         manoeuvre = self._manoeuvre(h)
+        if rung > top:
+            self._on_station = True         # below the tracking rung (also after a cap lifts)
         if self.sprinting:
             # The sprint runs its time (the tracking rung's rules wait), within the links' cap
             # and without saturating.
@@ -476,8 +476,6 @@ class StationSchedule:
                 self._armed = True
             if rung == last:
                 self._on_station = True     # no rung below the tracking one: calm is station
-        if rung > top:
-            self._on_station = True         # (also when a cap of the rungs has lifted)
         if self._drift.held(t, rung > top and distance > drift, self.drift_time):
             # A bias the slower rung cannot hold (an arc: a steady acceleration), once it has
             # lasted drift_time (a noise excursion of the slow filter does not last): up the
